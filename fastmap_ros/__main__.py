@@ -1,0 +1,24 @@
+"""python -m fastmap_ros {train,predict,eval,demo,bag,bench} ..."""
+import importlib
+import sys
+
+COMMANDS = {
+    'train': 'fastmap_ros.train',
+    'predict': 'fastmap_ros.predict',
+    'eval': 'fastmap_ros.evaluate',
+    'demo': 'fastmap_ros.demo',
+    'bag': 'fastmap_ros.bag_complete',
+    'bench': 'fastmap_ros.bench',
+}
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in COMMANDS:
+        print(__doc__.strip(), file=sys.stderr)
+        return 2
+    return importlib.import_module(COMMANDS[argv[0]]).main(argv[1:]) or 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

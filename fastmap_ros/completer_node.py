@@ -1,0 +1,410 @@
+"""The `completer` node: completes partial semantic maps with FastMap as they arrive.
+
+Subscribes a label grid (nav_msgs/OccupancyGrid, default /fastmap/semantic_map) or, with
+input_format:=layers, one percent grid per layer (/fastmap/semantic_map/<layer>, synchronised by
+header stamp), and a goal string (/fastmap/goal). Publishes, latched, with the input's header and
+geometry: /fastmap/completed_map (labels), /fastmap/goal_likelihood (0..100), optionally
+/fastmap/completed_map/<layer>; plus /fastmap/layers (the label convention, JSON) and /diagnostics.
+Service /fastmap/complete (nav_msgs/srv/GetMap) completes the latest map with the current goal now.
+
+All numeric work is fastmap_ros.pipeline.MapCompleter; this file is transport only. Inference runs
+in one worker thread: callbacks only hand maps over (latest wins; a replaced map counts as dropped).
+"""
+import dataclasses
+import json
+import sys
+import threading
+import time
+import traceback
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import OccupancyGrid
+from nav_msgs.srv import GetMap
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from msg_adapters import MapFormatError
+
+from .goals import format_goal, GoalError, parse_goal
+from .pipeline import (COMPLETED_MAP, DEFAULT_MAX_CELLS, layer_topic_name, layer_topics,
+                       layers_description, MapCompleter, MAX_OVERLAP, MAX_SMOOTHING)
+
+INPUT_FORMATS = ('labels', 'layers')
+DURABILITIES = {'volatile': DurabilityPolicy.VOLATILE,
+                'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
+MAX_PARTIAL_SETS = 4  # layer sets waiting for their remaining layers
+WARN_THROTTLE_S = 2.0
+SERVICE_TIMEOUT_S = 120.0
+LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
+               DiagnosticStatus.ERROR: 'ERROR'}
+
+OUTPUT_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def _describe(description, *, int_range=None, float_range=None, read_only=True):
+    d = ParameterDescriptor(description=description, read_only=read_only)
+    if int_range:
+        d.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
+    if float_range:
+        d.floating_point_range = [FloatingPointRange(from_value=float(float_range[0]),
+                                                     to_value=float(float_range[1]), step=0.0)]
+    return d
+
+
+@dataclasses.dataclass
+class _Job:
+    kind: str  # 'labels': payload is one OccupancyGrid; 'layers': a list, one per layer
+    payload: object
+    stamp: tuple
+    received: float  # time.monotonic() of arrival (or of the re-completion request)
+    fresh: bool = True  # a newly received map (replacing it before completion drops a map)
+
+
+class _Waiter:
+    """A service call waiting for the worker's next completion."""
+
+    def __init__(self):
+        self.event = threading.Event()
+        self.msg = None
+
+
+class CompleterNode(Node):
+
+    def __init__(self, node_name: str = 'completer', *, model=None, **kwargs):
+        """model: an already loaded fastmap_ros.inference.FastMap to use instead of model_path
+        (tests share one); kwargs go to rclpy.node.Node (parameter_overrides, context, ...)."""
+        super().__init__(node_name, **kwargs)
+        p = self._declare_startup_parameters()
+        self.completer = MapCompleter(
+            model, model_path=p['model_path'] or None, threads=p['threads'],
+            overlap=p['window_overlap'], smoothing=p['likelihood_smoothing'],
+            publish_layers=p['publish_layers'], max_cells=p['max_cells'])
+        model = self.completer.model
+        names = self.declare_parameter(
+            'layer_names', list(model.layer_names),
+            _describe('Layer names, in layer order (default: the model\'s); they name the layer '
+                      'topics and the goal categories.')).value
+        if len(names) != len(model.layer_names):
+            raise ValueError(f'layer_names has {len(names)} names, the model has '
+                             f'{len(model.layer_names)} layers')
+        self.layer_names = tuple(names)
+        self.input_format = p['input_format']
+        self._lock = threading.Condition()
+        self._goals = tuple(parse_goal(p['goal'], self.layer_names))
+        self._pending = None
+        self._last_job = None
+        self._waiters = []
+        self._stop = False
+        self._partial = {}  # stamp -> {layer index: msg}
+        self._stats = {'maps_completed': 0, 'maps_dropped': 0, 'layer_sets_incomplete': 0,
+                       'bad_inputs': 0, 'errors': 0}
+        self._level, self._message = DiagnosticStatus.OK, 'waiting for a map'
+        self._timings = {}
+        self._latency_ms = float('nan')
+
+        prefix = p['output_prefix'].rstrip('/')
+        self._out = lambda name: f'{prefix}/{name}' if prefix else name
+        self._outputs = {COMPLETED_MAP: self.create_publisher(
+            OccupancyGrid, self._out(COMPLETED_MAP), OUTPUT_QOS)}
+        self._outputs['goal_likelihood'] = self.create_publisher(
+            OccupancyGrid, self._out('goal_likelihood'), OUTPUT_QOS)
+        if self.completer.publish_layers:
+            for name in self.layer_names:
+                topic = f'{COMPLETED_MAP}/{layer_topic_name(name)}'
+                self._outputs[topic] = self.create_publisher(
+                    OccupancyGrid, self._out(topic), OUTPUT_QOS)
+        self._layers_pub = self.create_publisher(String, self._out('layers'), OUTPUT_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+
+        input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                               reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DURABILITIES[p['input_durability']])
+        inputs = MutuallyExclusiveCallbackGroup()
+        if self.input_format == 'labels':
+            self._input_topics = [p['input_topic']]
+            self.create_subscription(OccupancyGrid, p['input_topic'], self._on_labels, input_qos,
+                                     callback_group=inputs)
+        else:
+            self._input_topics = layer_topics(p['input_topic'], self.layer_names)
+            for index, topic in enumerate(self._input_topics):
+                self.create_subscription(OccupancyGrid, topic,
+                                         lambda msg, i=index: self._on_layer(i, msg), input_qos,
+                                         callback_group=inputs)
+        self._goal_topic = p['goal_topic']
+        self.create_subscription(String, p['goal_topic'], self._on_goal, 10, callback_group=inputs)
+        self.create_service(GetMap, self._out('complete'), self._on_complete,
+                            callback_group=ReentrantCallbackGroup())
+        self.create_timer(1.0, self.publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._layers_pub.publish(String(data=json.dumps(layers_description(self.layer_names))))
+        self._worker = threading.Thread(target=self._work, name='fastmap_worker', daemon=True)
+        self._worker.start()
+        inputs_text = (p['input_topic'] if self.input_format == 'labels'
+                       else f'{p["input_topic"]}/<layer> ({len(self._input_topics)} layer grids)')
+        outputs = ', '.join([self._out(COMPLETED_MAP), self._out('goal_likelihood')]
+                            + ([self._out(COMPLETED_MAP + '/<layer>')]
+                               if self.completer.publish_layers else [])
+                            + [self._out('layers'), '/diagnostics'])
+        self.get_logger().info(
+            f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
+            f'{p["threads"]} threads; input {self.input_format} on {inputs_text} '
+            f'({p["input_durability"]}), goal on {self._goal_topic} '
+            f'(now {format_goal(self._goals, self.layer_names) or "none"}); '
+            f'output {outputs}; service {self._out("complete")}')
+
+    # --- parameters -----------------------------------------------------------------------------
+    def _declare_startup_parameters(self) -> dict:
+        specs = [
+            ('model_path', '', _describe('FastMap model (.safetensors); empty: the shipped default.')),
+            ('threads', 2, _describe('CPU threads for inference.', int_range=(1, 64))),
+            ('input_format', 'labels', _describe(
+                'labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; '
+                'layers: one 0..100 percent grid per layer on input_topic/<layer>.')),
+            ('input_topic', '/fastmap/semantic_map', _describe('Input map topic (or layer prefix).')),
+            ('goal_topic', '/fastmap/goal', _describe('std_msgs/String goal category names.')),
+            ('output_prefix', '/fastmap', _describe('Prefix of the output topics and the service.')),
+            ('input_durability', 'volatile', _describe(
+                'Input QoS durability: volatile or transient_local (latched map publishers).')),
+            ('publish_layers', False, _describe('Also publish completed_map/<layer> percent grids.')),
+            ('window_overlap', 0.25, _describe('Share of overlap between 224 x 224 model windows.',
+                                               float_range=(0.0, MAX_OVERLAP), read_only=False)),
+            ('likelihood_smoothing', 0.0, _describe(
+                'Gaussian sigma (cells) applied to the goal likelihood in unobserved space; 0 = off.',
+                float_range=(0.0, MAX_SMOOTHING), read_only=False)),
+            ('goal', '', _describe('Initial goal, e.g. "chair" or "bed, toilet"; empty = none.',
+                                   read_only=False)),
+            ('max_cells', DEFAULT_MAX_CELLS, _describe(
+                'Largest input map (width * height cells) accepted.', int_range=(1, 2**31 - 1))),
+        ]
+        values = {name: self.declare_parameter(name, default, d).value
+                  for name, default, d in specs}
+        if values['input_format'] not in INPUT_FORMATS:
+            raise ValueError(f'input_format must be one of {INPUT_FORMATS}, '
+                             f'not {values["input_format"]!r}')
+        if values['input_durability'] not in DURABILITIES:
+            raise ValueError(f'input_durability must be one of {tuple(DURABILITIES)}, '
+                             f'not {values["input_durability"]!r}')
+        return values
+
+    def _on_set_parameters(self, params):
+        try:
+            for param in params:
+                if param.name == 'goal':
+                    parse_goal(param.value, self.layer_names)
+            for param in params:
+                if param.name == 'goal':
+                    self._set_goal(param.value)
+                elif param.name == 'window_overlap':
+                    self.completer.overlap = param.value
+                elif param.name == 'likelihood_smoothing':
+                    self.completer.smoothing = param.value
+        except (GoalError, ValueError) as e:
+            return SetParametersResult(successful=False, reason=str(e))
+        return SetParametersResult(successful=True)
+
+    # --- inputs ------------------------------------------------------------------------------------
+    def _submit(self, job):
+        with self._lock:
+            if self._pending is not None and self._pending.fresh:
+                self._stats['maps_dropped'] += 1
+            self._pending = job
+            self._lock.notify_all()
+
+    def _on_labels(self, msg):
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self._submit(_Job('labels', msg, stamp, time.monotonic()))
+
+    def _on_layer(self, index, msg):
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        with self._lock:
+            parts = self._partial.setdefault(stamp, {})
+            parts[index] = msg
+            if len(parts) < len(self.layer_names):
+                while len(self._partial) > MAX_PARTIAL_SETS:  # stale sets: drop the oldest
+                    del self._partial[min(self._partial)]
+                    self._stats['layer_sets_incomplete'] += 1
+                return
+            del self._partial[stamp]
+            for old in [s for s in self._partial if s < stamp]:  # older sets will never be used
+                del self._partial[old]
+                self._stats['layer_sets_incomplete'] += 1
+        msgs = [parts[i] for i in range(len(self.layer_names))]
+        self._submit(_Job('layers', msgs, stamp, time.monotonic()))
+
+    def _on_goal(self, msg):
+        try:
+            self._set_goal(msg.data)
+        except GoalError as e:
+            with self._lock:
+                self._stats['bad_inputs'] += 1
+                self._level, self._message = DiagnosticStatus.WARN, f'goal rejected: {e}'
+                kept = format_goal(self._goals, self.layer_names) or 'none'
+            self.get_logger().warning(f'goal rejected ({e}); keeping goal: {kept}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            self.publish_diagnostics()
+
+    def _set_goal(self, text):
+        goals = tuple(parse_goal(text, self.layer_names))
+        with self._lock:
+            changed = goals != self._goals
+            self._goals = goals
+            if changed and self._pending is None and self._last_job is not None:
+                # re-complete the latest map so the likelihood follows the goal at once
+                self._pending = dataclasses.replace(self._last_job, received=time.monotonic(),
+                                                    fresh=False)
+                self._lock.notify_all()
+        if changed:
+            self.get_logger().info(f'goal: {format_goal(goals, self.layer_names) or "none"}')
+        self.publish_diagnostics()
+
+    def _on_complete(self, request, response):
+        with self._lock:
+            have_map = self._pending is not None or self._last_job is not None
+            if have_map:
+                waiter = _Waiter()
+                self._waiters.append(waiter)
+                self._lock.notify_all()
+        if not have_map:
+            self.get_logger().warning(
+                f'{self._out("complete")}: no valid map received yet on '
+                f'{", ".join(self._input_topics[:2])}{", ..." if len(self._input_topics) > 2 else ""}'
+                '; returning an empty grid')
+            return response
+        deadline = time.monotonic() + SERVICE_TIMEOUT_S
+        while not waiter.event.wait(0.1):
+            if not self.context.ok() or self._stop or time.monotonic() > deadline:
+                self.get_logger().warning(f'{self._out("complete")}: no completion in time')
+                return response
+        if waiter.msg is not None:
+            response.map = waiter.msg
+        return response
+
+    # --- worker --------------------------------------------------------------------------------------
+    def _work(self):
+        while True:
+            with self._lock:
+                self._lock.wait_for(lambda: self._stop or self._pending or self._waiters)
+                if self._stop:
+                    break
+                job = self._pending or self._last_job
+                self._pending = None
+                waiters, self._waiters = self._waiters, []
+                goals = self._goals
+            msgs = self._complete(job, goals) if job is not None else None
+            for waiter in waiters:
+                waiter.msg = msgs[COMPLETED_MAP] if msgs else None
+                waiter.event.set()
+        for waiter in self._waiters:
+            waiter.event.set()
+
+    def _complete(self, job, goals):
+        """Complete one job and publish its outputs; -> output messages, or None on failure."""
+        try:
+            if job.kind == 'labels':
+                result = self.completer.complete_label_msg(job.payload, goals)
+            else:
+                result = self.completer.complete_layer_msgs(job.payload, goals)
+            msgs = result.messages(OccupancyGrid, self.layer_names)
+            for topic, msg in msgs.items():
+                self._outputs[topic].publish(msg)
+        except (MapFormatError, GoalError) as e:
+            with self._lock:
+                self._stats['bad_inputs'] += 1
+                self._level, self._message = DiagnosticStatus.WARN, f'bad input: {e}'
+            self.get_logger().warning(f'dropped a bad input map (stamp {job.stamp}): {e}',
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+            self.publish_diagnostics()
+            return None
+        except Exception as e:  # keep going: the next map may well work
+            with self._lock:
+                self._stats['errors'] += 1
+                self._level = DiagnosticStatus.ERROR
+                self._message = f'completion failed: {type(e).__name__}: {e}'
+            self.get_logger().error(f'completion failed (stamp {job.stamp}):\n'
+                                    f'{traceback.format_exc()}')
+            self.publish_diagnostics()
+            return None
+        with self._lock:
+            self._last_job = dataclasses.replace(job, fresh=False)
+            self._stats['maps_completed'] += 1
+            self._latency_ms = (time.monotonic() - job.received) * 1e3
+            self._timings = result.timings
+            self._level, self._message = DiagnosticStatus.OK, 'ok'
+        self.publish_diagnostics()
+        return msgs
+
+    # --- diagnostics --------------------------------------------------------------------------------
+    def diagnostics_values(self) -> dict:
+        with self._lock:
+            values = {'latency_ms': f'{self._latency_ms:.1f}',
+                      **{k: f'{v:.1f}' for k, v in self._timings.items()},
+                      **{k: str(v) for k, v in self._stats.items()},
+                      'model': self.completer.model.name,
+                      'goal': format_goal(self._goals, self.layer_names),
+                      'input_format': self.input_format}
+        return values
+
+    def publish_diagnostics(self):
+        if not self.context.ok():
+            return
+        values = self.diagnostics_values()
+        with self._lock:
+            level, message = self._level, self._message
+        status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_name()}',
+                                  message=message, hardware_id='fastmap_ros',
+                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._diag_pub.publish(array)
+        except Exception:  # publisher gone during shutdown
+            pass
+
+    def destroy_node(self):
+        with self._lock:
+            self._stop = True
+            self._lock.notify_all()
+        if self._worker.is_alive() and threading.current_thread() is not self._worker:
+            self._worker.join(timeout=30.0)
+        return super().destroy_node()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = executor = None
+    try:
+        try:
+            node = CompleterNode()
+        except Exception as e:  # configuration or model file errors: say why, no traceback
+            get_logger('completer').fatal(f'cannot start: {type(e).__name__}: {e}')
+            return 1
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+            # rclpy 7.1's Executor.shutdown does not wait for callbacks already handed to the
+            # thread pool; let them finish before the node's entities are destroyed
+            pool = getattr(executor, '_executor', None)
+            if pool is not None:
+                pool.shutdown(wait=True)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+if __name__ == '__main__':
+    sys.exit(main())

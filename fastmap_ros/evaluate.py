@@ -1,0 +1,90 @@
+"""`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap
+without object-aware masking, nearest-observed fill and observed-only on the same cases."""
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+from .baselines import nearest_observed_fill, observed_only
+from .checkpoint import DEFAULT_MODEL, read_metadata
+from .data import load_floors, objmask50_cases
+from .inference import DECODE_MODES, FastMap
+from .metrics import ObjMaskMetrics
+
+COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR',
+           'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
+
+
+def model_predictor(model: FastMap, conditional: bool):
+    def run(layers, observed, goal):
+        p, g = model.complete_windows(layers[None], observed[None], [goal], conditional=conditional)
+        return p[0], g[0]
+    return run
+
+
+def evaluate(predictor, cases) -> dict:
+    metrics = ObjMaskMetrics()
+    elapsed = 0.0
+    for c in cases:
+        layers = c.layers.astype(np.float32)
+        t = time.perf_counter()
+        probs, likelihood = predictor(layers, c.observed, c.goal)
+        elapsed += time.perf_counter() - t
+        metrics.add(c.truth, c.observed, c.goal, probs, likelihood)
+    out = metrics.summary()
+    out['ms_per_map'] = 1000 * elapsed / max(1, len(cases))
+    return out
+
+
+def format_table(rows: dict) -> str:
+    head = ['method'] + list(COLUMNS) + ['ms/map', 'size']
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for name, r in rows.items():
+        cells = [f'{r[k]:.2f}' for k in COLUMNS] + [f'{r["ms_per_map"]:.1f}', r.get('size', '-')]
+        lines.append('| ' + ' | '.join([name] + cells) + ' |')
+    return '\n'.join(lines)
+
+
+def _size(model: FastMap) -> str:
+    return f'{model.size_bytes / 1e6:.1f} MB / {model.num_params / 1e6:.2f} M'
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog='python -m fastmap_ros eval', description=__doc__)
+    ap.add_argument('--maps', default=os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz'))
+    ap.add_argument('--floors', default=None,
+                    help="comma-separated floors (default: the model's held-out val_floors; 'all' for every floor)")
+    ap.add_argument('--cases', type=int, default=300)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--model', default=DEFAULT_MODEL)
+    ap.add_argument('--ablation-model', default=os.path.join('runs', 'default', 'fastmap_random.safetensors'),
+                    help='FastMap trained with random masks only (row skipped if the file is missing)')
+    ap.add_argument('--decode', choices=DECODE_MODES, default='expected')
+    ap.add_argument('--threads', type=int, default=None)
+    ap.add_argument('--json', default=None, help='also write the rows as JSON here')
+    args = ap.parse_args(argv)
+    if args.floors == 'all':
+        names = None
+    elif args.floors:
+        names = args.floors.split(',')
+    else:
+        names = json.loads(read_metadata(args.model)['config'])['train']['val_floors']
+    floors = load_floors(args.maps, names=names)
+    cases = objmask50_cases(floors, args.cases, args.seed)
+    print(f'objmask50: {len(cases)} cases from {sorted(floors)} (seed {args.seed})')
+    rows = {}
+    model = FastMap(args.model, threads=args.threads, decode=args.decode)
+    rows['FastMap'] = evaluate(model_predictor(model, True), cases)
+    rows['FastMap']['size'] = _size(model)
+    if args.ablation_model and os.path.exists(args.ablation_model):
+        ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode)
+        rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)
+        rows['FastMap w/o ObMask']['size'] = _size(ablation)
+    rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
+    rows['observed-only'] = evaluate(observed_only, cases)
+    print(format_table(rows))
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(rows, f, indent=1)

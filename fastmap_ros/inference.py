@@ -1,0 +1,100 @@
+"""FastMap inference on 224 x 224 windows: encode observed patches, fill masked tokens with the mask
+transformer, decode through the tokenizer's exact patch table, paste observed cells back."""
+import os
+
+import numpy as np
+import torch
+
+from .checkpoint import DEFAULT_MODEL, load_model
+from .data import patch_mask_to_cells
+from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH, WINDOW
+from .tokenizer import map_to_patches, patches_to_map
+
+DECODE_MODES = ('expected', 'argmax')
+
+
+class FastMap:
+    """A loaded model. complete_windows() is the whole method on a batch of windows.
+
+    min_observed: a patch whose observed share is below this is given to the transformer as the mask
+    token; otherwise it is encoded from its observed cells (unobserved ones read as empty)."""
+
+    def __init__(self, model_path: str = None, threads: int = None, decode: str = 'expected',
+                 min_observed: float = 0.5):
+        if decode not in DECODE_MODES:
+            raise ValueError(f'decode must be one of {DECODE_MODES}, not {decode!r}')
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.path = model_path or DEFAULT_MODEL
+        self.cfg, self.tokenizer, self.transformer, self.info = load_model(self.path)
+        self.decode = decode
+        self.min_observed = float(min_observed)
+        self.layer_names = tuple(self.cfg.get('layer_names', LAYER_NAMES))
+        self.mask_index = self.transformer.mask_index
+        # (2^b, C*16*16): decoded probabilities of every token; decoding is a lookup / matmul
+        self.table = self.tokenizer.patch_table().reshape(self.tokenizer.vocab_size, -1)
+
+    @property
+    def name(self) -> str:
+        return self.cfg.get('name', os.path.basename(self.path))
+
+    @property
+    def num_params(self) -> int:
+        return sum(p.numel() for m in (self.tokenizer, self.transformer) for p in m.parameters())
+
+    @property
+    def size_bytes(self) -> int:
+        return os.path.getsize(self.path)
+
+    @torch.no_grad()
+    def tokens_in(self, layers: torch.Tensor, observed: torch.Tensor):
+        """-> (tokens (B, 196) with masked patches set to the mask index, patch_masked (B, 196))."""
+        x = layers * observed.unsqueeze(1)
+        tokens = self.tokenizer.encode(x)
+        share = observed.float().view(-1, GRID, PATCH, GRID, PATCH).mean((2, 4)).flatten(1)
+        masked = share < self.min_observed
+        return torch.where(masked, torch.full_like(tokens, self.mask_index), tokens), masked
+
+    @torch.no_grad()
+    def token_probs(self, tokens: torch.Tensor, goals: torch.Tensor, conditional: bool = True):
+        """Transformer distribution over token indices (B, 196, 2^b); goals -1 = no goal token."""
+        logits = self.transformer(tokens, goals if conditional else None)
+        return torch.softmax(logits.float(), -1)
+
+    @torch.no_grad()
+    def complete_windows(self, layers, observed, goals, conditional: bool = True):
+        """layers (B, 16, 224, 224) in [0, 1], observed (B, 224, 224) bool, goals (B,) layer 1..15
+        or -1. Returns numpy (probs (B, 16, 224, 224) float32, goal_likelihood (B, 224, 224) float32)."""
+        layers = torch.as_tensor(np.asarray(layers), dtype=torch.float32)
+        observed = torch.as_tensor(np.asarray(observed, dtype=bool))
+        goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
+        B = layers.shape[0]
+        tokens, masked = self.tokens_in(layers, observed)
+        probs = self.token_probs(tokens, goals, conditional)
+        # observed patches keep their own token; masked ones take the transformer's distribution
+        own = torch.nn.functional.one_hot(tokens.clamp_max(self.mask_index - 1), probs.shape[-1]).float()
+        p = torch.where(masked.unsqueeze(-1), probs, own)
+        if self.decode == 'argmax':
+            p = torch.nn.functional.one_hot(p.argmax(-1), p.shape[-1]).float()
+        decoded = (p @ self.table).view(B, GRID, GRID, NUM_LAYERS, PATCH, PATCH)
+        out = patches_to_map(decoded)
+        # goal likelihood: the marginal probability of the goal layer (expected over tokens)
+        g = goals.clamp_min(1)
+        table_goal = self.table.view(-1, NUM_LAYERS, PATCH * PATCH)[:, g].permute(1, 0, 2)  # B, V, 256
+        gl = torch.bmm(torch.where(masked.unsqueeze(-1), probs, own), table_goal)
+        gl = patches_to_map(gl.view(B, GRID, GRID, 1, PATCH, PATCH))[:, 0]
+        gl = torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+        # paste-back: observed cells are the input
+        obs = observed.unsqueeze(1)
+        out = torch.where(obs, layers, out)
+        goal_layer = layers[torch.arange(B), g]
+        gl = torch.where(observed, goal_layer * (goals >= 1).view(B, 1, 1), gl)
+        return out.numpy(), gl.numpy()
+
+
+def merge_goals(probs: np.ndarray, likelihood: np.ndarray):
+    """Results of one window for several goals, (G, 16, H, W) and (G, H, W) -> one (16, H, W), (H, W):
+    per cell, the run whose own goal is most likely there gives the layers (per-pixel argmax)."""
+    best = likelihood.argmax(0)
+    merged = np.take_along_axis(probs, best[None, None], 0)[0]
+    return merged, np.take_along_axis(likelihood, best[None], 0)[0]

@@ -1,0 +1,81 @@
+"""Maps of any size and resolution: resample to the model's 5 cm cells, cover with overlapping
+224 x 224 windows (several goals and all windows in one batch), blend, and return the result in
+the input's exact geometry with its observed cells unchanged."""
+import numpy as np
+
+from .inference import FastMap, merge_goals
+from .layers import RESOLUTION_M, WINDOW
+
+
+def window_starts(length: int, overlap: float) -> list:
+    """Start offsets of windows covering [0, length) with at least `overlap` share between neighbours."""
+    if length <= WINDOW:
+        return [0]
+    stride = max(16, int(WINDOW * (1 - overlap)))
+    count = int(np.ceil((length - WINDOW) / stride)) + 1
+    return [int(round(s)) for s in np.linspace(0, length - WINDOW, count)]
+
+
+def blend_weight() -> np.ndarray:
+    """(224, 224) weights falling towards window edges, so overlapping windows blend smoothly."""
+    ramp = np.minimum(np.arange(WINDOW) + 1, WINDOW - np.arange(WINDOW)).astype(np.float32)
+    return np.minimum.outer(ramp, ramp)
+
+
+def resample_index(n_out: int, res_out: float, res_in: float, n_in: int) -> np.ndarray:
+    """Nearest-neighbour source index along one axis, sampling at output cell centres."""
+    idx = np.floor((np.arange(n_out) + 0.5) * res_out / res_in).astype(np.int64)
+    return np.clip(idx, 0, n_in - 1)
+
+
+def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resolution: float,
+                 goals=(), conditional: bool = True, overlap: float = 0.25, max_batch: int = 32):
+    """layers (16, H, W) in [0, 1], observed (H, W) bool, resolution in metres per cell, goals: layer
+    indices (empty: unconditional). Returns (probs (16, H, W) float32, goal_likelihood (H, W) float32)."""
+    C, H, W = layers.shape
+    scale = resolution / RESOLUTION_M
+    h5 = max(1, int(round(H * scale)))
+    w5 = max(1, int(round(W * scale)))
+    ry = resample_index(h5, RESOLUTION_M, resolution, H)
+    rx = resample_index(w5, RESOLUTION_M, resolution, W)
+    lay5 = layers[:, ry][:, :, rx].astype(np.float32)
+    obs5 = observed[ry][:, rx]
+    Hp, Wp = max(h5, WINDOW), max(w5, WINDOW)
+    lay_p = np.zeros((C, Hp, Wp), np.float32)
+    obs_p = np.ones((Hp, Wp), bool)  # padding beyond the map is observed empty space
+    lay_p[:, :h5, :w5] = lay5
+    obs_p[:h5, :w5] = obs5
+    boxes = [(y, x) for y in window_starts(Hp, overlap) for x in window_starts(Wp, overlap)]
+    goal_list = list(goals) if len(goals) else [-1]
+    jobs = [(b, g) for b in boxes for g in goal_list]
+    acc = np.zeros((C, Hp, Wp), np.float32)
+    acc_gl = np.zeros((Hp, Wp), np.float32)
+    acc_w = np.zeros((Hp, Wp), np.float32)
+    weight = blend_weight()
+    results = {}
+    for s in range(0, len(jobs), max_batch):
+        chunk = jobs[s:s + max_batch]
+        win_l = np.stack([lay_p[:, y:y + WINDOW, x:x + WINDOW] for (y, x), _ in chunk])
+        win_o = np.stack([obs_p[y:y + WINDOW, x:x + WINDOW] for (y, x), _ in chunk])
+        probs, gl = model.complete_windows(win_l, win_o, [g for _, g in chunk],
+                                           conditional=conditional and goal_list != [-1])
+        for k, (box, g) in enumerate(chunk):
+            results.setdefault(box, []).append((probs[k], gl[k]))
+    for (y, x), runs in results.items():
+        p = np.stack([r[0] for r in runs])
+        gl = np.stack([r[1] for r in runs])
+        p, gl = merge_goals(p, gl) if len(runs) > 1 else (p[0], gl[0])
+        acc[:, y:y + WINDOW, x:x + WINDOW] += p * weight
+        acc_gl[y:y + WINDOW, x:x + WINDOW] += gl * weight
+        acc_w[y:y + WINDOW, x:x + WINDOW] += weight
+    probs5 = (acc / acc_w)[:, :h5, :w5]
+    gl5 = (acc_gl / acc_w)[:h5, :w5]
+    # back to the input geometry, then the input's own observed cells exactly as given
+    by = resample_index(H, resolution, RESOLUTION_M, h5)
+    bx = resample_index(W, resolution, RESOLUTION_M, w5)
+    probs = probs5[:, by][:, :, bx]
+    gl = gl5[by][:, bx]
+    probs = np.where(observed[None], layers, probs).astype(np.float32)
+    if goal_list != [-1]:
+        gl = np.where(observed, layers[goal_list].max(0), gl)
+    return probs, gl.astype(np.float32)

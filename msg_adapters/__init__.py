@@ -1,0 +1,18 @@
+"""Conversion between nav_msgs/OccupancyGrid messages and numpy arrays.
+
+Imports neither rclpy nor nav_msgs: works on rclpy messages and on rosbags typestore
+messages alike, so bag tools and tests need no ROS runtime.
+"""
+
+from msg_adapters.errors import (
+    DataLengthError, GeometryError, LabelRangeError, LayerMismatchError, MapFormatError)
+from msg_adapters.grid import fill_grid, grid_info, grid_values, GridInfo
+from msg_adapters.labels import EMPTY, labels_to_layers, layers_to_labels, UNKNOWN
+from msg_adapters.layer_grids import percent_to_probs, probs_to_percent, stack_layer_grids
+
+__all__ = [
+    'DataLengthError', 'EMPTY', 'fill_grid', 'GeometryError', 'grid_info', 'grid_values',
+    'GridInfo', 'LabelRangeError', 'labels_to_layers', 'LayerMismatchError',
+    'layers_to_labels', 'MapFormatError', 'percent_to_probs', 'probs_to_percent',
+    'stack_layer_grids', 'UNKNOWN',
+]

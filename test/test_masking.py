@@ -1,0 +1,47 @@
+import numpy as np
+
+from fastmap_ros.masking import make_mask, mask_ratio, pick_goal
+
+
+def test_schedule_two_phases():
+    rng = np.random.default_rng(0)
+    total = 1000
+    warm = [mask_ratio(s, total, rng) for s in range(250)]
+    assert min(warm) >= 0.15 and max(warm) <= 0.20
+    later = [mask_ratio(s, total, rng) for s in range(250, total)]
+    assert abs(later[0] - 0.15) < 1e-6 and abs(later[-1] - 0.75) < 1e-6
+    assert all(b >= a - 1e-12 for a, b in zip(later, later[1:]))  # cosine ramp rises monotonically
+    mid = mask_ratio(250 + (total - 250 - 1) // 2, total, rng)
+    assert 0.40 < mid < 0.50
+
+
+def test_object_aware_mask_covers_goal_and_hits_ratio():
+    rng = np.random.default_rng(1)
+    presence = np.zeros((196, 16), bool)
+    presence[[3, 50, 51, 190], 4] = True
+    mask = make_mask(presence, 0.5, 4, rng)
+    assert mask.sum() == 98
+    assert mask[[3, 50, 51, 190]].all()
+
+
+def test_goal_larger_than_ratio_masks_all_its_patches():
+    presence = np.zeros((196, 16), bool)
+    presence[:150, 2] = True
+    mask = make_mask(presence, 0.5, 2, np.random.default_rng(2))
+    assert mask[:150].all() and mask.sum() == 150
+
+
+def test_random_mask_without_goal():
+    mask = make_mask(np.zeros((196, 16), bool), 0.25, -1, np.random.default_rng(3))
+    assert mask.sum() == 49
+
+
+def test_pick_goal_needs_four_cells():
+    rng = np.random.default_rng(4)
+    counts = np.zeros(16, int)
+    counts[0] = 1000
+    assert pick_goal(counts, rng) == -1
+    counts[5] = 3
+    assert pick_goal(counts, rng) == -1
+    counts[7] = 4
+    assert {pick_goal(counts, rng) for _ in range(20)} == {7}
