@@ -13,6 +13,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/params', glob.glob('params/*.yaml')),
+        # ament layout for `ros2 run` after a plain `pip install .` (wheels skip install_scripts)
+        ('lib/' + package_name, ['scripts/completer', 'scripts/bag_complete']),
         ('share/' + package_name + '/bags', glob.glob('bags/*.mcap') + glob.glob('bags/*.py')),
     ],
     install_requires=['setuptools'],

@@ -32,6 +32,7 @@ from std_msgs.msg import String
 
 from msg_adapters import MapFormatError
 
+from .backends import BACKENDS
 from .goals import format_goal, GoalError, parse_goal
 from .pipeline import (COMPLETED_MAP, DEFAULT_MAX_CELLS, layer_topic_name, layer_topics,
                        layers_description, MapCompleter, MAX_OVERLAP, MAX_SMOOTHING)
@@ -85,7 +86,7 @@ class CompleterNode(Node):
         super().__init__(node_name, **kwargs)
         p = self._declare_startup_parameters()
         self.completer = MapCompleter(
-            model, model_path=p['model_path'] or None, threads=p['threads'],
+            model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
             overlap=p['window_overlap'], smoothing=p['likelihood_smoothing'],
             publish_layers=p['publish_layers'], max_cells=p['max_cells'])
         model = self.completer.model
@@ -157,16 +158,34 @@ class CompleterNode(Node):
                             + [self._out('layers'), '/diagnostics'])
         self.get_logger().info(
             f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
-            f'{p["threads"]} threads; input {self.input_format} on {inputs_text} '
+            f'backend={model.backend}, threads={p["threads"]}; input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self._goal_topic} '
             f'(now {format_goal(self._goals, self.layer_names) or "none"}); '
             f'output {outputs}; service {self._out("complete")}')
+
+    def output_topic(self, name: str) -> str:
+        """Full name of an output topic or service, e.g. 'completed_map' -> '/fastmap/completed_map'."""
+        return self._out(name)
+
+    @property
+    def output_names(self) -> list:
+        """Output grid topics relative to output_prefix (completed_map, goal_likelihood, ...)."""
+        return list(self._outputs)
+
+    @property
+    def goal_text(self) -> str:
+        """The current goal as a normalised string ('' = none)."""
+        with self._lock:
+            return format_goal(self._goals, self.layer_names)
 
     # --- parameters -----------------------------------------------------------------------------
     def _declare_startup_parameters(self) -> dict:
         specs = [
             ('model_path', '', _describe('FastMap model (.safetensors); empty: the shipped default.')),
             ('threads', 2, _describe('CPU threads for inference.', int_range=(1, 64))),
+            ('backend', 'torch', _describe(
+                'Inference backend: torch, onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or '
+                'auto (fastest that passes the accuracy gate; exports once, cached beside the model).')),
             ('input_format', 'labels', _describe(
                 'labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; '
                 'layers: one 0..100 percent grid per layer on input_topic/<layer>.')),
@@ -181,8 +200,10 @@ class CompleterNode(Node):
             ('likelihood_smoothing', 0.0, _describe(
                 'Gaussian sigma (cells) applied to the goal likelihood in unobserved space; 0 = off.',
                 float_range=(0.0, MAX_SMOOTHING), read_only=False)),
-            ('goal', '', _describe('Initial goal, e.g. "chair" or "bed, toilet"; empty = none.',
-                                   read_only=False)),
+            ('goal', '', _describe(
+                'Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime '
+                'changes the goal like a goal_topic message (the latest of the two wins).',
+                read_only=False)),
             ('max_cells', DEFAULT_MAX_CELLS, _describe(
                 'Largest input map (width * height cells) accepted.', int_range=(1, 2**31 - 1))),
         ]
@@ -191,6 +212,8 @@ class CompleterNode(Node):
         if values['input_format'] not in INPUT_FORMATS:
             raise ValueError(f'input_format must be one of {INPUT_FORMATS}, '
                              f'not {values["input_format"]!r}')
+        if values['backend'] not in BACKENDS:
+            raise ValueError(f'backend must be one of {BACKENDS}, not {values["backend"]!r}')
         if values['input_durability'] not in DURABILITIES:
             raise ValueError(f'input_durability must be one of {tuple(DURABILITIES)}, '
                              f'not {values["input_durability"]!r}')

@@ -5,6 +5,7 @@ import os
 import numpy as np
 import torch
 
+from .backends import select_backend
 from .checkpoint import DEFAULT_MODEL, load_model
 from .data import patch_mask_to_cells
 from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH, WINDOW
@@ -17,10 +18,13 @@ class FastMap:
     """A loaded model. complete_windows() is the whole method on a batch of windows.
 
     min_observed: a patch whose observed share is below this is given to the transformer as the mask
-    token; otherwise it is encoded from its observed cells (unobserved ones read as empty)."""
+    token; otherwise it is encoded from its observed cells (unobserved ones read as empty).
+    backend: where the token step (encode + transformer + softmax) runs, one of backends.BACKENDS
+    ('torch', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend says which
+    one it got (an ONNX Runtime problem falls back to torch with a warning)."""
 
     def __init__(self, model_path: str = None, threads: int = None, decode: str = 'expected',
-                 min_observed: float = 0.5):
+                 min_observed: float = 0.5, backend: str = None):
         if decode not in DECODE_MODES:
             raise ValueError(f'decode must be one of {DECODE_MODES}, not {decode!r}')
         if threads:
@@ -33,6 +37,7 @@ class FastMap:
         self.mask_index = self.transformer.mask_index
         # (2^b, C*16*16): decoded probabilities of every token; decoding is a lookup / matmul
         self.table = self.tokenizer.patch_table().reshape(self.tokenizer.vocab_size, -1)
+        self.backend, self._runner = select_backend(self, backend, threads)
 
     @property
     def name(self) -> str:
@@ -69,8 +74,11 @@ class FastMap:
         observed = torch.as_tensor(np.asarray(observed, dtype=bool))
         goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
         B = layers.shape[0]
-        tokens, masked = self.tokens_in(layers, observed)
-        probs = self.token_probs(tokens, goals, conditional)
+        if self._runner is None:
+            tokens, masked = self.tokens_in(layers, observed)
+            probs = self.token_probs(tokens, goals, conditional)
+        else:
+            tokens, masked, probs = self._runner(layers, observed, goals, conditional, self.min_observed)
         # observed patches keep their own token; masked ones take the transformer's distribution
         own = torch.nn.functional.one_hot(tokens.clamp_max(self.mask_index - 1), probs.shape[-1]).float()
         p = torch.where(masked.unsqueeze(-1), probs, own)

@@ -81,4 +81,6 @@ class ObjMaskMetrics:
             'goal_precision_1m': 100 * self.goal_near / self.goal_pred if self.goal_pred else 0.0,
             'GL@1m': 100 * self.gl_hits / n,
             'GL@1m_chance': 100 * self.gl_chance / n,
+            'masked_iou_per_layer': [100 * float(i / u) if u else None
+                                     for i, u in zip(self.inter_m, self.union_m)],
         }

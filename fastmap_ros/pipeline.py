@@ -100,51 +100,45 @@ def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
 
+class _Setting:
+    """A numeric setting checked on every assignment (kind, lowest, highest or None)."""
+
+    def __init__(self, kind, lo, hi, what):
+        self.kind, self.lo, self.hi, self.what = kind, lo, hi, what
+
+    def __set_name__(self, owner, name):
+        self.attr = '_' + name
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else getattr(obj, self.attr)
+
+    def __set__(self, obj, value):
+        value = self.kind(value)
+        if not (self.lo <= value and (self.hi is None or value <= self.hi)):
+            bound = f'in {self.lo}..{self.hi}' if self.hi is not None else f'>= {self.lo}'
+            raise ValueError(f'{self.what} must be {bound}, got {value}')
+        setattr(obj, self.attr, value)
+
+
 class MapCompleter:
     """A FastMap model plus the completion settings; every numeric decision lives here."""
 
+    overlap = _Setting(float, 0.0, MAX_OVERLAP, 'window overlap')
+    smoothing = _Setting(float, 0.0, MAX_SMOOTHING, 'likelihood smoothing (cells)')
+    max_cells = _Setting(int, 1, None, 'max_cells')
+    threshold = _Setting(float, 0.0, 1.0, 'label threshold')
+
     def __init__(self, model: FastMap = None, *, model_path: str = None, threads: int = None,
-                 overlap: float = 0.25, smoothing: float = 0.0, publish_layers: bool = False,
-                 max_cells: int = DEFAULT_MAX_CELLS, threshold: float = 0.5):
-        self.model = model if model is not None else FastMap(model_path or None, threads=threads)
+                 backend: str = None, overlap: float = 0.25, smoothing: float = 0.0,
+                 publish_layers: bool = False, max_cells: int = DEFAULT_MAX_CELLS,
+                 threshold: float = 0.5):
+        self.model = model if model is not None else FastMap(model_path or None, threads=threads,
+                                                             backend=backend)
         self.overlap = overlap
         self.smoothing = smoothing
         self.publish_layers = bool(publish_layers)
         self.max_cells = max_cells
-        self.threshold = float(threshold)
-
-    @property
-    def overlap(self) -> float:
-        return self._overlap
-
-    @overlap.setter
-    def overlap(self, value):
-        value = float(value)
-        if not 0.0 <= value <= MAX_OVERLAP:
-            raise ValueError(f'window overlap must be in 0..{MAX_OVERLAP}, got {value}')
-        self._overlap = value
-
-    @property
-    def smoothing(self) -> float:
-        return self._smoothing
-
-    @smoothing.setter
-    def smoothing(self, value):
-        value = float(value)
-        if not 0.0 <= value <= MAX_SMOOTHING:
-            raise ValueError(f'likelihood smoothing must be in 0..{MAX_SMOOTHING} cells, got {value}')
-        self._smoothing = value
-
-    @property
-    def max_cells(self) -> int:
-        return self._max_cells
-
-    @max_cells.setter
-    def max_cells(self, value):
-        value = int(value)
-        if value < 1:
-            raise ValueError(f'max_cells must be >= 1, got {value}')
-        self._max_cells = value
+        self.threshold = threshold
 
     @property
     def layer_names(self) -> tuple:
@@ -192,7 +186,10 @@ class MapCompleter:
         if not np.isfinite(probs).all():
             raise LayerMismatchError('layer probabilities must be finite')
         goals = self.check_goals(goals)
-        return self._complete(np.clip(probs, 0.0, 1.0), observed, info, goals, None, t0)
+        probs = np.clip(probs, 0.0, 1.0)
+        # observed cells are labelled from what was seen alone, not from the completed map
+        seen_labels = layers_to_labels(probs, threshold=self.threshold)
+        return self._complete(probs, observed, info, goals, seen_labels, t0)
 
     # --- messages in (rclpy or rosbags OccupancyGrid) -----------------------------------------
     def complete_label_msg(self, msg, goals=()) -> CompletionResult:
@@ -224,8 +221,7 @@ class MapCompleter:
             # spread the likelihood into unobserved space; observed cells keep their known value
             likelihood = np.where(observed, likelihood, smooth(likelihood, self.smoothing))
         labels = layers_to_labels(probs, threshold=self.threshold)
-        if input_labels is not None:
-            labels = np.where(observed, input_labels, labels).astype(np.int8)
+        labels = np.where(observed, input_labels, labels).astype(np.int8)
         goal_percent = probs_to_percent(likelihood)
         layer_percent = probs_to_percent(probs) if self.publish_layers else None
         post_ms = _ms(t_post)

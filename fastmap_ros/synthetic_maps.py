@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from msg_adapters import layers_to_labels
+
 from .layers import LAYER_NAMES, NUM_LAYERS, RESOLUTION_M
 
 L = {name: i for i, name in enumerate(LAYER_NAMES)}
@@ -152,7 +154,6 @@ def _table_top(layers, table, rng, resolution, room):
 
 def house_labels(layers: np.ndarray) -> np.ndarray:
     """Label grid int8 (H, W) of a full synthetic house: 0 no layer, 1 + i layer i (no unknowns)."""
-    from msg_adapters import layers_to_labels
     return layers_to_labels(layers, threshold=0.5)
 
 

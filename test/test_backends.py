@@ -1,0 +1,211 @@
+"""ONNX Runtime backends: accuracy gate, torch equality, dynamic batch, export cache, fallback.
+
+One small random model is exported once for the module (about 10 s); the other cache tests stand in
+a fake exporter that copies that graph, so no test exports twice."""
+import logging
+import os
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from fastmap_ros import backends, onnx_backend
+from fastmap_ros.inference import FastMap
+from model_fixtures import make_tiny_model
+
+
+@pytest.fixture(scope='module')
+def small(tmp_path_factory):
+    """-> torch, onnx and onnx-int8 FastMaps on one random model of model_fixtures' tiny config
+    (dim 32, 1 layer, 2 heads), exported once."""
+    path = make_tiny_model(tmp_path_factory.mktemp('small') / 'small.safetensors')
+    models = {name: FastMap(path, threads=1, backend=name) for name in ('torch', 'onnx', 'onnx-int8')}
+    assert {k: m.backend for k, m in models.items()} == {k: k for k in models}
+    return models
+
+
+@pytest.fixture(scope='module')
+def gate():
+    return backends.gate_inputs()
+
+
+def _step(model, layers, observed, goals, conditional=True):
+    """The pluggable token step of a FastMap, whatever its backend."""
+    runner = model._runner or backends.TorchRunner(model)
+    return runner(torch.as_tensor(layers), torch.as_tensor(observed), torch.as_tensor(goals), conditional,
+                  model.min_observed)
+
+
+def test_accuracy_gate_on_fixed_input(small, gate):
+    layers, observed, goals = gate
+    tokens, masked, ref = _step(small['torch'], layers, observed, goals)
+    assert 0.2 < masked.float().mean() < 0.9 and (goals == -1).any() and (goals >= 1).any()
+    fp32 = _step(small['onnx'], layers, observed, goals)
+    int8 = _step(small['onnx-int8'], layers, observed, goals)
+    assert torch.equal(fp32[0], tokens) and torch.equal(fp32[1], masked)
+    assert torch.equal(int8[0], tokens) and torch.equal(int8[1], masked)  # the encoder stays fp32
+    a32 = backends.agreement(ref, fp32[2], masked)
+    a8 = backends.agreement(ref, int8[2], masked)
+    print(f'gate agreement on {masked.sum()} masked tokens: onnx {a32:.4f}, onnx-int8 {a8:.4f}')
+    assert a32 >= backends.GATE_MIN_AGREEMENT
+    assert torch.allclose(fp32[2], ref, atol=1e-5)
+    # int8 of a random model is near the gate (flat logits tie easily); it must at least not be broken
+    assert a8 >= 0.95
+
+
+def test_complete_windows_match_torch(small, gate):
+    layers, observed, goals = gate
+    ref = small['torch'].complete_windows(layers[:3], observed[:3], goals[:3])
+    got = small['onnx'].complete_windows(layers[:3], observed[:3], goals[:3])
+    for r, g in zip(ref, got):
+        assert g.dtype == np.float32 and g.shape == r.shape
+        assert np.allclose(g, r, atol=1e-4)
+    probs, gl = small['onnx-int8'].complete_windows(layers[:3], observed[:3], goals[:3])
+    for k in range(3):  # paste-back
+        assert np.array_equal(probs[k][:, observed[k]], layers[k][:, observed[k]])
+    assert 0 <= probs.min() and probs.max() <= 1 and 0 <= gl.min() and gl.max() <= 1
+
+
+def test_unconditional_and_mixed_goals_equal_torch(small, gate):
+    layers, observed, goals = gate
+    layers, observed = layers[:2], observed[:2]
+    for conditional, g in ((False, [3, 9]), (True, [-1, 4]), (True, [-1, -1]), (True, [2, 15])):
+        g = np.array(g)
+        _, masked, ref = _step(small['torch'], layers, observed, g, conditional)
+        _, _, got = _step(small['onnx'], layers, observed, g, conditional)
+        assert torch.allclose(got, ref, atol=1e-5), (conditional, g)
+        assert backends.agreement(ref, got, masked) == 1.0
+    # unconditional ignores the goals, as torch does
+    a = _step(small['onnx'], layers, observed, np.array([3, 9]), False)[2]
+    b = _step(small['onnx'], layers, observed, np.array([5, 1]), False)[2]
+    assert torch.equal(a, b)
+
+
+def test_dynamic_batch(small, gate):
+    layers, observed, goals = gate
+    whole = _step(small['onnx'], layers, observed, goals)[2]
+    assert whole.shape == (len(goals), 196, 512)
+    for lo, hi in ((0, 1), (1, 4), (3, 8)):
+        part = _step(small['onnx'], layers[lo:hi], observed[lo:hi], goals[lo:hi])[2]
+        assert part.shape[0] == hi - lo
+        assert torch.allclose(part, whole[lo:hi], atol=1e-5)
+    tiled = np.concatenate([layers] * 5)  # 40 windows: tiles x goals in one batch
+    out = _step(small['onnx-int8'], tiled, np.concatenate([observed] * 5), np.concatenate([goals] * 5))[2]
+    assert out.shape == (40, 196, 512)
+
+
+def _fake_exporter(small, calls):
+    """An export_onnx stand-in that copies the fixture's graph and stamps the requested metadata."""
+    source = small['onnx']._runner.path
+
+    def export(tokenizer, transformer, path, meta=None):
+        calls.append(path)
+        shutil.copy(source, path)
+        onnx_backend._set_metadata(path, dict(meta or {}, fastmap_graph=onnx_backend.GRAPH_VERSION))
+        return path
+    return export
+
+
+def test_export_cache_reuse_and_hash_change(small, tmp_path, monkeypatch):
+    calls = []
+    monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, calls))
+    path = make_tiny_model(tmp_path / 'm.safetensors', seed=0)
+    first = FastMap(path, threads=1, backend='onnx-int8')
+    assert first.backend == 'onnx-int8' and len(calls) == 1
+    sha = backends.file_sha256(path)
+    files = sorted(os.listdir(tmp_path))
+    assert f'm.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.onnx' in files
+    assert f'm.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.int8.onnx' in files
+    for backend in ('onnx', 'onnx-int8'):  # second loads: no export
+        assert FastMap(path, threads=1, backend=backend).backend == backend
+    assert len(calls) == 1
+    make_tiny_model(path, seed=1)  # new weights in the same file: a new hash, a new export
+    assert FastMap(path, threads=1, backend='onnx').backend == 'onnx' and len(calls) == 2
+    assert backends.file_sha256(path)[:16] in os.path.basename(calls[-1])
+
+
+def test_corrupt_cached_graph_is_exported_again(small, tmp_path, monkeypatch, caplog):
+    calls = []
+    monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, calls))
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    paths = backends.cache_paths(path, backends.file_sha256(path))
+    with open(paths['onnx'], 'wb') as f:
+        f.write(b'not an onnx file')
+    with caplog.at_level(logging.WARNING, logger='fastmap_ros'):
+        assert FastMap(path, threads=1, backend='onnx').backend == 'onnx'
+    assert len(calls) == 1 and 'exporting again' in caplog.text
+
+
+def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
+    calls, measured = [], []
+    monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, calls))
+    real_measure = backends.measure
+    monkeypatch.setattr(backends, 'measure', lambda *a, **k: measured.append(1) or real_measure(*a, **k))
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    first = FastMap(path, threads=1, backend='auto')
+    assert first.backend in backends.BACKENDS[1:] and measured == [1] and len(calls) == 1
+    second = FastMap(path, threads=1, backend='auto')
+    assert second.backend == first.backend and measured == [1] and len(calls) == 1
+    data = backends._read_json(backends.cache_paths(path, backends.file_sha256(path))['decision'])
+    (entry,) = data['decisions'].values()
+    assert entry['backend'] == first.backend
+    assert entry['results'][first.backend]['agreement'] >= backends.GATE_MIN_AGREEMENT
+
+
+def test_choose_takes_the_fastest_that_passes_the_gate():
+    results = {'torch': {'agreement': 1.0, 'ms': 10.0}, 'onnx': {'agreement': 1.0, 'ms': 8.0},
+               'onnx-int8': {'agreement': 0.97, 'ms': 4.0}}
+    assert backends.choose(results) == 'onnx'
+    results['onnx-int8']['agreement'] = 0.985
+    assert backends.choose(results) == 'onnx-int8'
+    results['onnx']['agreement'] = results['onnx-int8']['agreement'] = 0.5
+    assert backends.choose(results) == 'torch'
+
+
+def test_fallback_to_torch_when_export_fails(small, tmp_path, monkeypatch, caplog, gate):
+    def broken(*args, **kwargs):
+        raise RuntimeError('exporter exploded')
+    monkeypatch.setattr(onnx_backend, 'export_onnx', broken)
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    for backend in ('onnx', 'onnx-int8', 'auto'):
+        caplog.clear()
+        with caplog.at_level(logging.WARNING, logger='fastmap_ros'):
+            model = FastMap(path, threads=1, backend=backend)
+        assert model.backend == 'torch' and model._runner is None, backend
+        assert 'exporter exploded' in caplog.text
+    assert not any(f.endswith('.json') for f in os.listdir(tmp_path))  # a failed export is retried next time
+    layers, observed, goals = gate
+    got = model.complete_windows(layers[:1], observed[:1], goals[:1])
+    ref = small['torch'].complete_windows(layers[:1], observed[:1], goals[:1])
+    assert all(np.array_equal(a, b) for a, b in zip(got, ref))
+
+
+def test_fallback_when_onnxruntime_cannot_load(small, tmp_path, monkeypatch, caplog):
+    def no_ort(*args, **kwargs):
+        raise ImportError('No module named onnxruntime')
+    monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, []))
+    monkeypatch.setattr(onnx_backend, 'OrtRunner', no_ort)
+    path = shutil.copy(small['torch'].path, tmp_path / 'm.safetensors')
+    with caplog.at_level(logging.WARNING, logger='fastmap_ros'):
+        assert FastMap(str(path), threads=1, backend='onnx').backend == 'torch'
+    assert 'onnxruntime' in caplog.text
+
+
+def test_unwritable_model_folder_uses_the_user_cache(tmp_path, monkeypatch):
+    model_dir, cache = tmp_path / 'ro', tmp_path / 'cache'
+    model_dir.mkdir()
+    monkeypatch.setenv('FASTMAP_CACHE', str(cache))
+    sha = 'ab' * 32
+    assert os.path.dirname(backends.cache_paths(str(model_dir / 'x.safetensors'), sha)['onnx']) == str(model_dir)
+    monkeypatch.setattr(backends, '_writable', lambda folder: str(folder) != str(model_dir))
+    paths = backends.cache_paths(str(model_dir / 'x.safetensors'), sha)
+    assert paths['onnx'] == str(cache / f'x.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.onnx')
+
+
+def test_backend_argument(tmp_path, monkeypatch):
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    with pytest.raises(ValueError, match='backend must be one of'):
+        FastMap(path, threads=1, backend='tensorrt')
+    monkeypatch.delenv(backends.ENV_BACKEND, raising=False)
+    assert FastMap(path, threads=1).backend == 'torch'

@@ -1,0 +1,373 @@
+"""Offline bag completion (fastmap_ros.bag_complete): outputs equal MapCompleter's for the same map
+and goal, whatever the batch size; IN is copied unchanged; OUT appears only when complete."""
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
+                                QosTime)
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+
+from fastmap_ros import bag_complete
+from fastmap_ros.bag_io import deserialize, empty_grid, GRID_TYPE, serialize, STRING_TYPE
+from fastmap_ros.goals import parse_goal
+from fastmap_ros.inference import FastMap
+from fastmap_ros.pipeline import layer_topics, MapCompleter
+from fastmap_ros.synthetic_maps import explore_sequence, partial_labels
+from model_fixtures import make_tiny_model
+from msg_adapters import grid_info, grid_values, GridInfo
+
+ROOT = Path(__file__).resolve().parent.parent
+MAP, GOAL = '/fastmap/semantic_map', '/fastmap/goal'
+T0 = 1_700_000_000 * 10**9
+OUT_TOPICS = ('/fastmap/completed_map', '/fastmap/goal_likelihood')
+
+
+@pytest.fixture(scope='module')
+def tiny_path(tmp_path_factory):
+    return make_tiny_model(tmp_path_factory.mktemp('model') / 'tiny.safetensors')
+
+
+@pytest.fixture(scope='module')
+def completer(tiny_path):
+    return MapCompleter(FastMap(tiny_path, threads=1))
+
+
+def run(tiny_path, capsys, *args):
+    rc = bag_complete.main([str(a) for a in args]
+                           + ['--model', tiny_path, '--threads', '1', '--no-progress'])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def read(path):
+    """[(topic, msgtype, log time, raw bytes)] and {topic: connection} of a bag."""
+    with Reader(path) as reader:
+        msgs = [(c.topic, c.msgtype, t, bytes(raw)) for c, t, raw in reader.messages()]
+        return msgs, {c.topic: c for c in reader.connections}
+
+
+@pytest.fixture
+def grid_raw(make_bags):
+    def raw(labels, ns, frame='map'):
+        info = GridInfo(labels.shape[1], labels.shape[0], 0.05, (-1.0, 2.0, 0.0, 0, 0, 0, 1),
+                        frame, (ns // 10**9, ns % 10**9))
+        return make_bags.grid_cdr(info, labels)
+    return raw
+
+
+def expected(completer, msgs, goal_of, publish_layers=False, layers=False):
+    """{(topic, log time): raw} that MapCompleter gives for the input maps of a bag."""
+    completer.publish_layers = publish_layers
+    names = completer.layer_names
+    out = {}
+    index = {topic: i for i, topic in enumerate(layer_topics(MAP, names))} if layers else {MAP: 0}
+    inputs = [(t, index[topic], deserialize(raw, GRID_TYPE)) for topic, _, t, raw in msgs
+              if topic in index]
+    if layers:  # a set is complete at its last layer's log time
+        sets = {}
+        for t, i, msg in inputs:
+            stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            sets.setdefault(stamp, []).append((t, i, msg))
+        jobs = [(max(t for t, _, _ in group), [m for _, _, m in sorted(group, key=lambda g: g[1])])
+                for group in sets.values()]
+    else:
+        jobs = [(t, msg) for t, _, msg in inputs]
+    for t, payload in jobs:
+        goals = goal_of(t)
+        result = (completer.complete_layer_msgs(payload, goals) if layers
+                  else completer.complete_label_msg(payload, goals))
+        for name, msg in result.messages(empty_grid, names).items():
+            out['/fastmap/' + name, t] = serialize(msg)
+    completer.publish_layers = False
+    return out
+
+
+def outputs(msgs):
+    return {(topic, t): raw for topic, _, t, raw in msgs if topic.startswith('/fastmap/completed')
+            or topic == '/fastmap/goal_likelihood'}
+
+
+def explore_goal(t):
+    """Goals of the explore_* bags (make_bags.GOALS): chair from 0.5 s, Potted Plant from 3.5 s."""
+    return (3,) if t >= T0 + 35 * 10**8 else (1,) if t >= T0 + 5 * 10**8 else ()
+
+
+def assert_copied(in_path, out_path):
+    """Every message of IN is in OUT unchanged, on a connection like IN's."""
+    src, src_conns = read(in_path)
+    dst, dst_conns = read(out_path)
+    copied = [m for m in dst if m[0] in src_conns]
+    assert sorted(copied) == sorted(src)
+    for topic, conn in src_conns.items():
+        other = dst_conns[topic]
+        assert (other.msgtype, other.msgdef, other.ext) == (conn.msgtype, conn.msgdef, conn.ext)
+        assert other.msgcount == conn.msgcount
+        if conn.digest and other.digest:  # single .mcap files carry no type hash
+            assert other.digest == conn.digest
+
+
+def qos(durability=QosDurability.VOLATILE, reliability=QosReliability.RELIABLE, depth=1):
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth, reliability, durability, zero, zero,
+               QosLiveliness.AUTOMATIC, zero, False)
+
+
+def write_bag(path, messages, store, plugin=StoragePlugin.MCAP, version=9, qos_of=None):
+    """messages: (topic, msgtype, log time, raw) -> a rosbag2 directory at path; any type of
+    `store`, any rosbag2 version, per-topic QoS."""
+    with Writer(path, version=version, storage_plugin=plugin) as writer:
+        conns = {}
+        for topic, msgtype, t, raw in sorted(messages, key=lambda m: m[2]):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(
+                    topic, msgtype, typestore=store,
+                    offered_qos_profiles=[(qos_of or {}).get(topic, qos())])
+            writer.write(conns[topic], t, raw)
+    return path
+
+
+def test_labels_mcap_equal_map_completer_and_follow_goal(tiny_path, completer, capsys, tmp_path,
+                                                         bag_path):
+    src = bag_path('explore_labels.mcap')
+    rc, out, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap', '--batch', 4)
+    assert rc == 0, err
+    assert '6 maps completed' in out
+    msgs, conns = read(tmp_path / 'out.mcap')
+    got = outputs(msgs)
+    want = expected(completer, read(src)[0], explore_goal)
+    assert len(got) == 12 and got == want
+    # the goal changes mid-bag, and so does the likelihood: completing with the old goal differs
+    late = [t for topic, _, t, _ in msgs if topic == MAP][-1]
+    stale = expected(completer, [m for m in read(src)[0] if m[2] == late], lambda t: (1,))
+    assert stale['/fastmap/goal_likelihood', late] != got['/fastmap/goal_likelihood', late]
+    # stamped like the input, written at its log time, latched QoS
+    for (topic, t), raw in got.items():
+        msg = deserialize(raw, GRID_TYPE)
+        assert (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, msg.header.frame_id) == \
+            (t, 'map')
+        assert msg.info.map_load_time.sec * 10**9 + msg.info.map_load_time.nanosec == t
+    for topic in OUT_TOPICS:
+        (profile,) = conns[topic].ext.offered_qos_profiles
+        assert profile.durability == QosDurability.TRANSIENT_LOCAL
+        assert profile.reliability == QosReliability.RELIABLE
+    assert_copied(src, tmp_path / 'out.mcap')
+
+
+def test_batch_sizes_give_identical_bags(tiny_path, capsys, tmp_path, bag_path):
+    src = bag_path('large_odd.mcap')  # 3 maps of 451 x 317 at 7 cm: 12 windows each
+    runs = {}
+    for batch in (1, 3):
+        rc, _, err = run(tiny_path, capsys, src, tmp_path / f'b{batch}.mcap', '--batch', batch,
+                         '--publish-layers')
+        assert rc == 0, err
+        runs[batch] = outputs(read(tmp_path / f'b{batch}.mcap')[0])
+    assert len(runs[1]) == 3 * 18 and runs[1] == runs[3]
+
+
+def test_batch_completer_equals_single_calls(completer):
+    """Maps of different sizes, goals and none (unconditional model calls) in one batch, with
+    model calls split into chunks of a few windows."""
+    layers, labels, masks = explore_sequence(2, 300, 260, 0.05, steps=4)
+    maps = [partial_labels(labels, m) for m in masks]
+    maps.append(partial_labels(labels[:150, :200], masks[1][:150, :200]))
+    goals = [(1,), (), (2, 5), (4,), ()]
+    infos = [GridInfo(m.shape[1], m.shape[0], 0.05 if k != 2 else 0.04) for k, m in enumerate(maps)]
+    single = [completer.complete_labels(m, info, g) for m, info, g in zip(maps, infos, goals)]
+    with bag_complete.BatchCompleter(completer, batch=4, max_windows=3) as batcher:
+        jobs = [lambda c, m=m, info=info, g=g: c.complete_labels(m, info, g)
+                for m, info, g in zip(maps, infos, goals)]
+        jobs.append(lambda c: c.complete_labels(np.full((4, 4), 99, np.int8), GridInfo(4, 4, 0.05)))
+        batched = batcher.complete_many(jobs)
+    assert isinstance(batched[-1], ValueError)  # a bad map fails alone
+    for a, b in zip(single, batched[:-1]):
+        assert np.array_equal(a.labels, b.labels) and np.array_equal(a.goal_percent, b.goal_percent)
+    assert not np.array_equal(single[0].labels, single[3].labels)  # a mix-up would show
+
+
+def test_sqlite3_directory_both_ways(tiny_path, completer, capsys, tmp_path, bag_path):
+    src = bag_path('explore_labels_sqlite3')
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'out', '--batch', 2)
+    assert rc == 0, err
+    assert (tmp_path / 'out' / 'metadata.yaml').is_file() and list((tmp_path / 'out').glob('*.db3'))
+    want = expected(completer, read(src)[0], explore_goal)
+    assert outputs(read(tmp_path / 'out')[0]) == want
+    assert_copied(src, tmp_path / 'out')
+    # a single .db3 file out of an mcap bag, and sqlite3 storage asked for a .mcap name
+    rc, _, err = run(tiny_path, capsys, bag_path('explore_labels.mcap'), tmp_path / 'one.db3')
+    assert rc == 0, err
+    one, conns = read(tmp_path / 'one.db3')
+    assert outputs(one) == want
+    # the .mcap has no type hashes: they are computed from its definitions, as recorded ones
+    recorded = read(src)[1]
+    assert [conns[t].digest for t in (MAP, GOAL)] == [recorded[t].digest for t in (MAP, GOAL)]
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'x.mcap', '--storage', 'sqlite3')
+    assert rc == 1 and 'sqlite3' in err and not (tmp_path / 'x.mcap').exists()
+
+
+def test_layers_input_with_layer_outputs(tiny_path, completer, capsys, tmp_path, bag_path):
+    src = bag_path('explore_layers.mcap')
+    rc, out, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap', '--input-format', 'layers',
+                       '--publish-layers', '--batch', 4)
+    assert rc == 0, err
+    msgs, conns = read(tmp_path / 'out.mcap')
+    got = outputs(msgs)
+    want = expected(completer, read(src)[0], explore_goal, publish_layers=True, layers=True)
+    assert len(want) == 6 * 18 and got == want
+    for topic in layer_topics('/fastmap/completed_map', completer.layer_names):
+        assert conns[topic].ext.offered_qos_profiles[0].durability == QosDurability.TRANSIENT_LOCAL
+    assert_copied(src, tmp_path / 'out.mcap')
+    # the wrong input format says what the bag holds
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'labels.mcap')
+    assert rc == 1 and '/fastmap/semantic_map/chair' in err
+    assert not (tmp_path / 'labels.mcap').exists()
+
+
+def test_unrelated_topics_copied_unchanged(tiny_path, capsys, tmp_path, grid_raw, make_bags):
+    """Custom types, other QoS, a version 8 sqlite3 bag, an undecodable map and bad goals."""
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg('int32 a\nfloat64[] b\nstring c', 'my_pkg/msg/Thing'))
+    thing = store.types['my_pkg/msg/Thing']
+    _, labels, masks = explore_sequence(1, 96, 96, 0.05, steps=3)
+    msgs = [('/thing', 'my_pkg/msg/Thing', T0 + k * 3 * 10**8,
+             bytes(store.serialize_cdr(thing(a=k, b=np.arange(k, dtype=np.float64), c='x' * k),
+                                       'my_pkg/msg/Thing'))) for k in range(10)]
+    msgs += [(MAP, GRID_TYPE, T0 + (k + 1) * 10**9, grid_raw(partial_labels(labels, m), T0 + k))
+             for k, m in enumerate(masks)]
+    msgs += [(MAP, GRID_TYPE, T0 + 15 * 10**8, b'\x00\x01\x00\x00garbage'),
+             (GOAL, STRING_TYPE, T0 + 12 * 10**8, make_bags.string_cdr('bed')),
+             (GOAL, STRING_TYPE, T0 + 22 * 10**8, make_bags.string_cdr('no such thing')),
+             (GOAL, STRING_TYPE, T0 + 23 * 10**8, make_bags.string_cdr('floor'))]
+    special = {'/thing': qos(QosDurability.TRANSIENT_LOCAL, QosReliability.BEST_EFFORT, 7)}
+    src = write_bag(tmp_path / 'in', msgs, store, StoragePlugin.SQLITE3, 8, special)
+    rc, out, err = run(tiny_path, capsys, src, tmp_path / 'out', '--goal', 'chair')
+    assert rc == 0, err
+    assert '1 message(s) could not be decoded' in err and MAP in err
+    assert '2 goal(s) rejected' in err and GOAL in err
+    assert_copied(src, tmp_path / 'out')
+    got, conns = read(tmp_path / 'out')
+    assert conns['/thing'].ext.offered_qos_profiles == [special['/thing']]
+    assert len(got) == len(msgs) + 2 * 3
+    completer = MapCompleter(FastMap(tiny_path, threads=1))
+    # --goal before the bag's first goal, then bed, kept over the two invalid ones
+    decodable = [m for m in got if not m[3].endswith(b'garbage')]
+    want = expected(completer, decodable, lambda t: (4,) if t > T0 + 12 * 10**8 else (1,))
+    assert outputs(got) == want
+
+
+def test_refuses_to_overwrite_unless_forced(tiny_path, capsys, tmp_path, bag_path):
+    src = bag_path('explore_labels.mcap')
+    out = tmp_path / 'out.mcap'
+    out.write_bytes(b'old')
+    rc, _, err = run(tiny_path, capsys, src, out)
+    assert rc == 1 and '--force' in err and out.read_bytes() == b'old'
+    rc, _, err = run(tiny_path, capsys, src, out, '--force')
+    assert rc == 0, err
+    assert len(read(out)[0]) == 8 + 12
+    (tmp_path / 'notabag').mkdir()
+    (tmp_path / 'notabag' / 'keep.txt').write_text('x')
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'notabag', '--force')
+    assert rc == 1 and 'not a rosbag2 bag' in err and (tmp_path / 'notabag' / 'keep.txt').exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['notabag', 'out.mcap']
+
+
+def test_interrupted_run_leaves_no_output(tiny_path, capsys, tmp_path, monkeypatch, bag_path):
+    calls = []
+
+    def interrupt(self, msg, goals=()):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return original(self, msg, goals)
+
+    original = MapCompleter.complete_label_msg
+    monkeypatch.setattr(MapCompleter, 'complete_label_msg', interrupt)
+    rc, _, err = run(tiny_path, capsys, bag_path('explore_labels.mcap'), tmp_path / 'out.mcap',
+                     '--batch', 1)
+    assert rc == 130 and 'not written' in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_truncated_bags_give_one_line_errors(tiny_path, capsys, tmp_path, bag_path, grid_raw,
+                                             make_bags):
+    data = bag_path('explore_labels.mcap').read_bytes()
+    (tmp_path / 'cut.mcap').write_bytes(data[:len(data) // 2])
+    shutil.copytree(bag_path('explore_labels_sqlite3'), tmp_path / 'cut_sqlite3')
+    (db3,) = (tmp_path / 'cut_sqlite3').glob('*.db3')
+    os.truncate(db3, db3.stat().st_size // 2)
+    for src in (tmp_path / 'cut_sqlite3', db3):
+        rc, out, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap')
+        assert rc == 1 and str(src) in err and len(err.strip().splitlines()) == 1
+    # the installed entry point: no traceback, nothing written
+    r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'bag', str(tmp_path / 'cut.mcap'),
+                        str(tmp_path / 'out.mcap'), '--model', tiny_path, '--threads', '1'],
+                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert r.returncode == 1, r.stderr
+    assert 'Traceback' not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert 'cut.mcap' in r.stderr and 'truncated or corrupt' in r.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['cut.mcap', 'cut_sqlite3']
+    # messages missing from what the index promises are an error too
+    msgs = [(MAP, GRID_TYPE, T0, grid_raw(np.zeros((8, 8), np.int8), T0))]
+    src = write_bag(tmp_path / 'short', msgs, make_bags.TS, StoragePlugin.SQLITE3)
+    meta = (src / 'metadata.yaml').read_text()
+    (src / 'metadata.yaml').write_text(meta.replace('message_count: 1', 'message_count: 2'))
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap')
+    assert rc == 1 and 'only 1 could be read' in err and not (tmp_path / 'out.mcap').exists()
+
+
+def test_bad_goal_argument_and_missing_input(tiny_path, capsys, tmp_path, bag_path):
+    rc, _, err = run(tiny_path, capsys, bag_path('explore_labels.mcap'), tmp_path / 'o.mcap',
+                     '--goal', 'unicorn')
+    assert rc == 2 and 'unicorn' in err
+    rc, _, err = run(tiny_path, capsys, tmp_path / 'nope.mcap', tmp_path / 'o.mcap')
+    assert rc == 1 and 'does not exist' in err
+    assert parse_goal('Potted Plant') == [3]  # explore_goal's index
+
+
+def test_batches_gather_maps_into_one_model_call(completer, monkeypatch):
+    sizes = []
+    real = completer.model.complete_windows
+
+    def counting(layers, observed, goals, conditional=True):
+        sizes.append(len(goals))
+        return real(layers, observed, goals, conditional)
+
+    monkeypatch.setattr(completer.model, 'complete_windows', counting)
+    _, labels, masks = explore_sequence(3, 224, 224, 0.05, steps=5)
+    with bag_complete.BatchCompleter(completer, batch=4) as batcher:
+        jobs = [lambda c, m=m: c.complete_labels(partial_labels(labels, m),
+                                                 GridInfo(224, 224, 0.05), (2,)) for m in masks]
+        results = batcher.complete_many(jobs)
+    assert sizes == [4, 1]  # one window per map: 4 maps in one call, then the fifth
+    assert all(not isinstance(r, Exception) for r in results)
+
+
+def test_equals_the_live_node(tiny_path, capsys, tmp_path, bag_path):
+    """The labels bag replayed into a completer node (same model) gives the bag tool's outputs."""
+    from fastmap_ros.demo import read_rows
+
+    rc, _, err = run(tiny_path, capsys, bag_path('explore_labels.mcap'), tmp_path / 'out.mcap',
+                     '--batch', 3)
+    assert rc == 0, err
+    offline = {(topic, t): deserialize(raw, GRID_TYPE) for (topic, t), raw
+               in outputs(read(tmp_path / 'out.mcap')[0]).items()}
+    played, _ = bag_complete.replay_through_node(
+        FastMap(tiny_path, threads=1), read_rows(bag_path('explore_labels.mcap')), '/bagtest',
+        timeout=30.0)
+    assert len(played) == 6
+    log_time = {deserialize(raw, GRID_TYPE).header.stamp.sec * 10**9
+                + deserialize(raw, GRID_TYPE).header.stamp.nanosec: t
+                for topic, _, t, raw in read(bag_path('explore_labels.mcap'))[0] if topic == MAP}
+    for msgs, outs, goal in played:
+        (msg,) = msgs.values()
+        t = log_time[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec]
+        for name in ('completed_map', 'goal_likelihood'):
+            mine = offline['/fastmap/' + name, t]
+            assert grid_info(outs[name]) == grid_info(mine)
+            np.testing.assert_array_equal(grid_values(outs[name]), grid_values(mine))
+    assert {goal for _, _, goal in played} == {'chair', 'potted plant'}
