@@ -41,7 +41,9 @@ INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = {'volatile': DurabilityPolicy.VOLATILE,
                 'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
 MAX_PARTIAL_SETS = 4  # layer sets waiting for their remaining layers
-WARN_THROTTLE_S = 2.0
+WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) in this time
+ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
+MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
 SERVICE_TIMEOUT_S = 120.0
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
@@ -68,6 +70,51 @@ class _Job:
     stamp: tuple
     received: float  # time.monotonic() of arrival (or of the re-completion request)
     fresh: bool = True  # a newly received map (replacing it before completion drops a map)
+
+
+class _Throttle:
+    """Log lines per key (a kind of problem): the first one at once, then at most one per period;
+    thread-safe. Keys are remembered in insertion order, at most MAX_KNOWN_ERRORS of them."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._last = {}  # key -> [monotonic time of the last line, occurrences not logged since]
+        self._tracebacks = {}  # keys whose traceback was logged (an ordered set)
+
+    def ready(self, key, period=WARN_THROTTLE_S):
+        """-> None: stay quiet; else the number of occurrences not logged since the last line."""
+        now = time.monotonic()
+        with self._lock:
+            entry = self._last.get(key)
+            if entry is not None and now - entry[0] < period:
+                entry[1] += 1
+                return None
+            self._last.pop(key, None)
+            self._last[key] = [now, 0]
+            while len(self._last) > MAX_KNOWN_ERRORS:
+                del self._last[next(iter(self._last))]
+            return entry[1] if entry is not None else 0
+
+    def first(self, key) -> bool:
+        """True the first time a key is seen (its traceback is to be logged)."""
+        with self._lock:
+            if key in self._tracebacks:
+                return False
+            self._tracebacks[key] = None
+            while len(self._tracebacks) > MAX_KNOWN_ERRORS:
+                del self._tracebacks[next(iter(self._tracebacks))]
+            return True
+
+
+def _suppressed(count) -> str:
+    return f' ({count} more since the last such line)' if count else ''
+
+
+def _error_key(e: BaseException) -> tuple:
+    """What makes two worker errors 'the same': exception type and where it was raised."""
+    frames = traceback.extract_tb(e.__traceback__)
+    where = (frames[-1].filename, frames[-1].lineno) if frames else ('', 0)
+    return (type(e).__name__,) + where
 
 
 class _Waiter:
@@ -111,6 +158,7 @@ class CompleterNode(Node):
         self._level, self._message = DiagnosticStatus.OK, 'waiting for a map'
         self._timings = {}
         self._latency_ms = float('nan')
+        self._throttle = _Throttle()
 
         prefix = p['output_prefix'].rstrip('/')
         self._out = lambda name: f'{prefix}/{name}' if prefix else name
@@ -205,7 +253,8 @@ class CompleterNode(Node):
                 'changes the goal like a goal_topic message (the latest of the two wins).',
                 read_only=False)),
             ('max_cells', DEFAULT_MAX_CELLS, _describe(
-                'Largest input map (width * height cells) accepted.', int_range=(1, 2**31 - 1))),
+                'Largest input map (width * height cells) accepted, also once resampled to the '
+                'model\'s 5 cm cells.', int_range=(1, 2**31 - 1))),
         ]
         values = {name: self.declare_parameter(name, default, d).value
                   for name, default, d in specs}
@@ -236,6 +285,17 @@ class CompleterNode(Node):
         return SetParametersResult(successful=True)
 
     # --- inputs ------------------------------------------------------------------------------------
+    def _warn(self, key, status, line):
+        """A problem with the input: diagnostics WARN with `status` (published now), the stat
+        bad_inputs counted, and `line` logged, throttled per key."""
+        with self._lock:
+            self._stats['bad_inputs'] += 1
+            self._level, self._message = DiagnosticStatus.WARN, status
+        count = self._throttle.ready(key)
+        if count is not None:
+            self.get_logger().warning(line + _suppressed(count))
+        self.publish_diagnostics()
+
     def _submit(self, job):
         with self._lock:
             if self._pending is not None and self._pending.fresh:
@@ -249,32 +309,35 @@ class CompleterNode(Node):
 
     def _on_layer(self, index, msg):
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        n = len(self.layer_names)
         with self._lock:
             parts = self._partial.setdefault(stamp, {})
             parts[index] = msg
-            if len(parts) < len(self.layer_names):
-                while len(self._partial) > MAX_PARTIAL_SETS:  # stale sets: drop the oldest
-                    del self._partial[min(self._partial)]
-                    self._stats['layer_sets_incomplete'] += 1
-                return
-            del self._partial[stamp]
-            for old in [s for s in self._partial if s < stamp]:  # older sets will never be used
-                del self._partial[old]
-                self._stats['layer_sets_incomplete'] += 1
-        msgs = [parts[i] for i in range(len(self.layer_names))]
-        self._submit(_Job('layers', msgs, stamp, time.monotonic()))
+            complete = len(parts) == n
+            if complete:
+                del self._partial[stamp]
+                stale = [s for s in self._partial if s < stamp]  # older sets will never be used
+            else:  # too many sets waiting: drop the oldest
+                stale = sorted(self._partial)[:max(0, len(self._partial) - MAX_PARTIAL_SETS)]
+            dropped = [(s, len(self._partial.pop(s))) for s in stale]
+            self._stats['layer_sets_incomplete'] += len(dropped)
+        if complete:
+            self._submit(_Job('layers', [parts[i] for i in range(n)], stamp, time.monotonic()))
+        elif dropped:  # a publisher that stamps the layer grids of one map alike never gets here
+            old, have = dropped[-1]
+            problem = (f'layer grids with different stamps: dropped an incomplete layer set '
+                       f'(stamp {old}, {have} of {n} layers); all {n} layer grids of one map '
+                       'must carry the same header stamp')
+            self._warn('layer_stamps', f'bad input: {problem}', problem)
 
     def _on_goal(self, msg):
         try:
+            if '\ufffd' in msg.data:  # what rclpy makes of bytes that are not UTF-8
+                raise GoalError(f'goal string is not valid UTF-8: {msg.data[:40]!r}')
             self._set_goal(msg.data)
         except GoalError as e:
-            with self._lock:
-                self._stats['bad_inputs'] += 1
-                self._level, self._message = DiagnosticStatus.WARN, f'goal rejected: {e}'
-                kept = format_goal(self._goals, self.layer_names) or 'none'
-            self.get_logger().warning(f'goal rejected ({e}); keeping goal: {kept}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-            self.publish_diagnostics()
+            kept = self.goal_text or 'none'
+            self._warn('goal', f'goal rejected: {e}', f'goal rejected ({e}); keeping goal: {kept}')
 
     def _set_goal(self, text):
         goals = tuple(parse_goal(text, self.layer_names))
@@ -298,10 +361,10 @@ class CompleterNode(Node):
                 self._waiters.append(waiter)
                 self._lock.notify_all()
         if not have_map:
-            self.get_logger().warning(
-                f'{self._out("complete")}: no valid map received yet on '
-                f'{", ".join(self._input_topics[:2])}{", ..." if len(self._input_topics) > 2 else ""}'
-                '; returning an empty grid')
+            problem = (f'{self._out("complete")} called before any valid map arrived on '
+                       f'{", ".join(self._input_topics[:2])}'
+                       f'{", ..." if len(self._input_topics) > 2 else ""}; returned an empty grid')
+            self._warn('service', problem, problem)
             return response
         deadline = time.monotonic() + SERVICE_TIMEOUT_S
         while not waiter.event.wait(0.1):
@@ -341,21 +404,13 @@ class CompleterNode(Node):
             for topic, msg in msgs.items():
                 self._outputs[topic].publish(msg)
         except (MapFormatError, GoalError) as e:
-            with self._lock:
-                self._stats['bad_inputs'] += 1
-                self._level, self._message = DiagnosticStatus.WARN, f'bad input: {e}'
-            self.get_logger().warning(f'dropped a bad input map (stamp {job.stamp}): {e}',
-                                      throttle_duration_sec=WARN_THROTTLE_S)
-            self.publish_diagnostics()
+            self._warn(type(e).__name__, f'bad input: {e}',
+                       f'dropped a bad input map (stamp {job.stamp}): {e}')
             return None
         except Exception as e:  # keep going: the next map may well work
-            with self._lock:
-                self._stats['errors'] += 1
-                self._level = DiagnosticStatus.ERROR
-                self._message = f'completion failed: {type(e).__name__}: {e}'
-            self.get_logger().error(f'completion failed (stamp {job.stamp}):\n'
-                                    f'{traceback.format_exc()}')
-            self.publish_diagnostics()
+            if self._stop or not self.context.ok():
+                return None  # shutting down under a running completion: nothing to report
+            self._report_error(job, e)
             return None
         with self._lock:
             self._last_job = dataclasses.replace(job, fresh=False)
@@ -365,6 +420,25 @@ class CompleterNode(Node):
             self._level, self._message = DiagnosticStatus.OK, 'ok'
         self.publish_diagnostics()
         return msgs
+
+    def _report_error(self, job, e):
+        """Diagnostics ERROR; the traceback logged the first time this error occurs, repeats of
+        it as one short line at most every ERROR_REPEAT_S."""
+        what = f'{type(e).__name__}: {e}'
+        with self._lock:
+            self._stats['errors'] += 1
+            self._level, self._message = DiagnosticStatus.ERROR, f'completion failed: {what}'
+        key = _error_key(e)
+        if self._throttle.first(key):
+            self._throttle.ready(key, ERROR_REPEAT_S)
+            self.get_logger().error(f'completion failed (stamp {job.stamp}):\n'
+                                    f'{traceback.format_exc()}')
+        else:
+            count = self._throttle.ready(key, ERROR_REPEAT_S)
+            if count is not None:
+                self.get_logger().error(f'completion failed again (stamp {job.stamp}): {what} '
+                                        f'(traceback logged before){_suppressed(count)}')
+        self.publish_diagnostics()
 
     # --- diagnostics --------------------------------------------------------------------------------
     def diagnostics_values(self) -> dict:

@@ -18,9 +18,11 @@ from msg_adapters import (DataLengthError, EMPTY, fill_grid, GeometryError, grid
 
 from .goals import GoalError
 from .inference import FastMap
+from .layers import RESOLUTION_M
 from .tiling import complete_map
 
-DEFAULT_MAX_CELLS = 16_000_000
+# about 1 kB of working memory per cell was measured on 896 x 896 maps: 2 M cells stay near 2 GB
+DEFAULT_MAX_CELLS = 2_000_000
 MAX_OVERLAP = 0.75
 MAX_SMOOTHING = 20.0
 COMPLETED_MAP = 'completed_map'
@@ -159,6 +161,15 @@ class MapCompleter:
         if info.num_cells > self.max_cells:
             raise GeometryError(f'invalid map geometry: {info.width} x {info.height} = '
                                 f'{info.num_cells} cells exceeds max_cells={self.max_cells}')
+        # the model works on 5 cm cells: a coarse map grows when resampled (as in
+        # tiling.complete_map), and that grid is what takes the memory
+        scale = info.resolution / RESOLUTION_M
+        h5, w5 = (max(1, int(round(n * scale))) for n in info.shape)
+        if h5 * w5 > self.max_cells:
+            raise GeometryError(
+                f'invalid map geometry: {info.width} x {info.height} cells at {info.resolution:g} m '
+                f'are {w5} x {h5} = {h5 * w5} cells at the model\'s {RESOLUTION_M:g} m, '
+                f'exceeds max_cells={self.max_cells}')
         if tuple(shape) != info.shape:
             raise DataLengthError(f'grid has shape {tuple(shape)}, info says {info.shape}')
 

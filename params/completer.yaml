@@ -16,5 +16,5 @@ completer:
     window_overlap: 0.25           # overlap share of neighbouring 224 x 224 windows (0..0.75)
     likelihood_smoothing: 0.0      # Gaussian sigma in cells on unobserved likelihood (0..20)
     goal: ''                       # initial goal
-    max_cells: 16000000            # largest accepted map, width * height
+    max_cells: 2000000             # largest accepted map, width * height, also after resampling to 5 cm (~1 kB memory per cell)
     # layer_names: [floor, chair, ...]   # default: the model's 16 layer names

@@ -14,7 +14,7 @@ train:
   val_floors: [Forkland_0, Merom_0, Onaga_0]   # held-out training floors, never trained on
   checkpoint_every: 200
   tokenizer:
-    steps: 3000
+    steps: 2000
     batch_windows: 8   # 8 windows -> ~1100 non-empty (+10% of empty) 16x16 patches ...
     batch_patches: 1024  # ... resampled to a fixed 1024 per step
     empty_keep: 0.1
@@ -23,7 +23,7 @@ train:
     commitment_weight: 0.25  # keeps features near +-1 (as MaskBit's lookup-free quantizer)
     lr: 0.002
   transformer:
-    steps: 2500
+    steps: 2000
     batch: 32
     lr: 0.0006
     weight_decay: 0.05

@@ -33,6 +33,7 @@ from fastmap_ros.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
 
 TIMEOUT = 30.0
+STOP_S = 5.0  # the node must stop within 2 s of SIGINT / SIGTERM; generous margin for slow hosts
 LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LAYERS_PREFIX = '/fastmap_layers'
@@ -371,16 +372,27 @@ def test_latest_map_wins_and_every_map_is_counted(ros):
     assert v['model'] == ros.model.name
 
 
+def shm_segments() -> set:
+    return {name for name in os.listdir('/dev/shm') if 'fastrtps' in name}
+
+
 def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
-    """main(): the startup line, and no traceback on SIGINT / SIGTERM."""
+    """main(): the startup line; on SIGINT / SIGTERM it stops within STOP_S (a functional deadline,
+    not a speed figure), with no traceback and no Fast DDS shared memory segment left behind."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(int(os.environ['ROS_DOMAIN_ID']) + 100),
                ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
     cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args', '-p', 'threads:=1']
+    shm_before = shm_segments()
     procs = {sig: subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                    text=True) for sig in (signal.SIGINT, signal.SIGTERM)}
     lines = {sig: [] for sig in procs}
-    readers = [threading.Thread(target=lambda p=p, out=lines[sig]: out.extend(p.stdout), daemon=True)
-               for sig, p in procs.items()]
+    sent, ended = {}, {}
+
+    def read(sig, proc):
+        lines[sig].extend(proc.stdout)
+        proc.wait()
+        ended[sig] = time.monotonic()
+    readers = [threading.Thread(target=read, args=item, daemon=True) for item in procs.items()]
     for reader in readers:
         reader.start()
     try:
@@ -395,15 +407,18 @@ def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
             assert 'MB' in line and 'params' in line and 'threads=1' in line
             assert '/fastmap/semantic_map' in line and '/fastmap/completed_map' in line
             assert '/fastmap/goal' in line and '/fastmap/complete' in line
+            sent[sig] = time.monotonic()
             proc.send_signal(sig)
-        for sig, proc in procs.items():
-            proc.wait(timeout=TIMEOUT)
         for reader in readers:
-            reader.join(timeout=5.0)
+            reader.join(timeout=TIMEOUT)
         for sig, proc in procs.items():
             output = ''.join(lines[sig])
             assert proc.returncode == 0, output
             assert 'Traceback' not in output and 'exception' not in output.lower(), output
+            stop_s = ended[sig] - sent[sig]
+            print(f'{signal.Signals(sig).name}: stopped {stop_s:.2f} s after the signal')
+            assert stop_s < STOP_S, output
+        assert shm_segments() <= shm_before
     finally:
         for proc in procs.values():
             if proc.poll() is None:
