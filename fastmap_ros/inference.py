@@ -79,17 +79,20 @@ class FastMap:
             probs = self.token_probs(tokens, goals, conditional)
         else:
             tokens, masked, probs = self._runner(layers, observed, goals, conditional, self.min_observed)
-        # observed patches keep their own token; masked ones take the transformer's distribution
-        own = torch.nn.functional.one_hot(tokens.clamp_max(self.mask_index - 1), probs.shape[-1]).float()
-        p = torch.where(masked.unsqueeze(-1), probs, own)
-        if self.decode == 'argmax':
-            p = torch.nn.functional.one_hot(p.argmax(-1), p.shape[-1]).float()
-        decoded = (p @ self.table).view(B, GRID, GRID, NUM_LAYERS, PATCH, PATCH)
-        out = patches_to_map(decoded)
-        # goal likelihood: the marginal probability of the goal layer (expected over tokens)
+        # observed patches decode their own token by table lookup; only masked patches need the
+        # expectation under the transformer's distribution (or its argmax)
+        own = tokens.clamp_max(self.mask_index - 1)
+        decoded = self.table[own]  # B, 196, C*16*16
+        probs_m = probs[masked]
+        decoded[masked] = self.table[probs_m.argmax(-1)] if self.decode == 'argmax' else probs_m @ self.table
+        out = patches_to_map(decoded.view(B, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
+        # goal likelihood: the marginal probability of the goal layer (always the expectation)
         g = goals.clamp_min(1)
-        table_goal = self.table.view(-1, NUM_LAYERS, PATCH * PATCH)[:, g].permute(1, 0, 2)  # B, V, 256
-        gl = torch.bmm(torch.where(masked.unsqueeze(-1), probs, own), table_goal)
+        goal_table = self.table.view(-1, NUM_LAYERS, PATCH * PATCH)  # V, C, 256
+        gl = goal_table[own, g.view(B, 1)]  # B, 196, 256
+        for goal in g.unique().tolist():
+            rows = masked & (g == goal).view(B, 1)
+            gl[rows] = probs[rows] @ goal_table[:, goal]
         gl = patches_to_map(gl.view(B, GRID, GRID, 1, PATCH, PATCH))[:, 0]
         gl = torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
         # paste-back: observed cells are the input

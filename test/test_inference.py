@@ -107,3 +107,18 @@ def test_bad_model_files(tmp_path):
 def test_shipped_default_model_loads():
     cfg, tok, tr, info = load_model(DEFAULT_MODEL)
     assert tok.num_bits == 9 and tr.vocab == 512
+
+
+def test_decode_is_the_expectation_over_tokens(tiny):
+    from fastmap_ros.tokenizer import patches_to_map
+    layers, observed = _inputs(1, seed=4)
+    out, gl = tiny.complete_windows(layers, observed, [3])
+    x, obs = torch.from_numpy(layers), torch.from_numpy(observed)
+    tokens, masked = tiny.tokens_in(x, obs)
+    probs = tiny.token_probs(tokens, torch.tensor([3]))
+    own = torch.nn.functional.one_hot(tokens.clamp_max(511), 512).float()
+    p = torch.where(masked.unsqueeze(-1), probs, own)
+    ref = patches_to_map((p @ tiny.table).view(1, 14, 14, 16, 16, 16))
+    ref = torch.where(obs.unsqueeze(1), x, ref)
+    assert np.allclose(out, ref.numpy(), atol=1e-6)
+    assert np.allclose(gl[0][~observed[0]], ref[0, 3].numpy()[~observed[0]], atol=1e-6)

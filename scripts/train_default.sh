@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Trains the shipped default and its random-mask ablation; resumable: run it again after a stop.
 set -euo pipefail
-cd "$(dirname "$0")"
+cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 RUN=${RUN:-runs/default}
 CFG=${CFG:-params/fastmap_default.yaml}
