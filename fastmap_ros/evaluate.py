@@ -8,11 +8,13 @@ import time
 import numpy as np
 
 from .baselines import nearest_observed_fill, observed_only
-from .checkpoint import DEFAULT_MODEL, read_metadata
+from .checkpoint import DEFAULT_MODEL, PACKAGE_DIR, read_metadata
 from .data import load_floors, objmask50_cases
 from .inference import DECODE_MODES, FastMap
 from .metrics import ObjMaskMetrics
 
+# trained like the default but with random masks only and no goal token (not installed with the wheel)
+ABLATION_MODEL = os.path.join(PACKAGE_DIR, 'models', 'ablation', 'fastmap_wo_obmask.safetensors')
 COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR',
            'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
 
@@ -59,9 +61,9 @@ def main(argv=None):
     ap.add_argument('--cases', type=int, default=300)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--model', default=DEFAULT_MODEL)
-    ap.add_argument('--ablation-model', default=os.path.join('runs', 'default', 'fastmap_random.safetensors'),
+    ap.add_argument('--ablation-model', default=ABLATION_MODEL,
                     help='FastMap trained with random masks only (row skipped if the file is missing)')
-    ap.add_argument('--decode', choices=DECODE_MODES, default='expected')
+    ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
     ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--json', default=None, help='also write the rows as JSON here')
     args = ap.parse_args(argv)

@@ -17,13 +17,16 @@ DECODE_MODES = ('expected', 'argmax')
 class FastMap:
     """A loaded model. complete_windows() is the whole method on a batch of windows.
 
+    decode: 'argmax' decodes each masked patch from its most likely token (default: it measured
+    better on every objmask50 metric on the held-out floors); 'expected' decodes the expectation of
+    the patch under the token distribution. The goal likelihood is always the expectation.
     min_observed: a patch whose observed share is below this is given to the transformer as the mask
     token; otherwise it is encoded from its observed cells (unobserved ones read as empty).
     backend: where the token step (encode + transformer + softmax) runs, one of backends.BACKENDS
     ('torch', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend says which
     one it got (an ONNX Runtime problem falls back to torch with a warning)."""
 
-    def __init__(self, model_path: str = None, threads: int = None, decode: str = 'expected',
+    def __init__(self, model_path: str = None, threads: int = None, decode: str = 'argmax',
                  min_observed: float = 0.5, backend: str = None):
         if decode not in DECODE_MODES:
             raise ValueError(f'decode must be one of {DECODE_MODES}, not {decode!r}')

@@ -40,7 +40,7 @@ def main(argv=None):
     ap.add_argument('--output', required=True)
     ap.add_argument('--model', default=None, help='model .safetensors (default: the shipped model)')
     ap.add_argument('--unconditional', action='store_true', help='no goal token')
-    ap.add_argument('--decode', choices=DECODE_MODES, default='expected')
+    ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
     ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--batch', type=int, default=16)
     args = ap.parse_args(argv)

@@ -23,7 +23,7 @@ train:
     commitment_weight: 0.25  # keeps features near +-1 (as MaskBit's lookup-free quantizer)
     lr: 0.002
   transformer:
-    steps: 2000
+    steps: 1200
     batch: 32
     lr: 0.0006
     weight_decay: 0.05

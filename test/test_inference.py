@@ -49,9 +49,12 @@ def test_unconditional_mode_ignores_goal_token(tiny):
     layers, observed = _inputs(1)
     a, _ = tiny.complete_windows(layers, observed, [3], conditional=False)
     b, _ = tiny.complete_windows(layers, observed, [9], conditional=False)
-    c, _ = tiny.complete_windows(layers, observed, [9], conditional=True)
     assert np.array_equal(a, b)
-    assert not np.array_equal(a, c)
+    tokens, _ = tiny.tokens_in(torch.from_numpy(layers), torch.from_numpy(observed))
+    uncond = tiny.token_probs(tokens, torch.tensor([9]), conditional=False)
+    cond = tiny.token_probs(tokens, torch.tensor([9]), conditional=True)
+    assert torch.equal(uncond, tiny.token_probs(tokens, torch.tensor([3]), conditional=False))
+    assert not torch.allclose(uncond, cond)
 
 
 def test_goal_minus_one_equals_omitting_the_token(tiny):
@@ -109,16 +112,25 @@ def test_shipped_default_model_loads():
     assert tok.num_bits == 9 and tr.vocab == 512
 
 
-def test_decode_is_the_expectation_over_tokens(tiny):
+@pytest.mark.parametrize('mode', ['expected', 'argmax'])
+def test_decode_modes(tiny, mode):
     from fastmap_ros.tokenizer import patches_to_map
     layers, observed = _inputs(1, seed=4)
-    out, gl = tiny.complete_windows(layers, observed, [3])
+    tiny.decode = mode
+    try:
+        out, gl = tiny.complete_windows(layers, observed, [3])
+    finally:
+        tiny.decode = 'argmax'
     x, obs = torch.from_numpy(layers), torch.from_numpy(observed)
     tokens, masked = tiny.tokens_in(x, obs)
     probs = tiny.token_probs(tokens, torch.tensor([3]))
     own = torch.nn.functional.one_hot(tokens.clamp_max(511), 512).float()
     p = torch.where(masked.unsqueeze(-1), probs, own)
-    ref = patches_to_map((p @ tiny.table).view(1, 14, 14, 16, 16, 16))
-    ref = torch.where(obs.unsqueeze(1), x, ref)
+    expected = torch.where(obs.unsqueeze(1), x, patches_to_map((p @ tiny.table).view(1, 14, 14, 16, 16, 16)))
+    hard = torch.nn.functional.one_hot(p.argmax(-1), 512).float()
+    argmax = torch.where(obs.unsqueeze(1), x, patches_to_map((hard @ tiny.table).view(1, 14, 14, 16, 16, 16)))
+    ref = expected if mode == 'expected' else argmax
     assert np.allclose(out, ref.numpy(), atol=1e-6)
-    assert np.allclose(gl[0][~observed[0]], ref[0, 3].numpy()[~observed[0]], atol=1e-6)
+    assert not np.allclose(expected.numpy(), argmax.numpy(), atol=1e-3)  # the two modes differ
+    # the goal likelihood is the expectation in both modes
+    assert np.allclose(gl[0][~observed[0]], expected[0, 3].numpy()[~observed[0]], atol=1e-6)
