@@ -185,7 +185,7 @@ def masked_accuracy(model, data, seed=0, ratio=0.5, batch=64):
     return right / max(1, total)
 
 
-def train_transformer(cfg, tokenizer, data, val_data, run_dir, variant):
+def train_transformer(cfg, data, val_data, run_dir, variant):
     tc = cfg['train']['transformer']
     p_object, p_uncond = (tc['p_object_mask'], tc['p_unconditional']) if variant == 'objmask' else (0.0, 1.0)
     torch.manual_seed(cfg['train']['seed'])
@@ -259,7 +259,7 @@ def main(argv=None):
     data = build_token_dataset(tokenizer, train, tc['dataset_windows'], cfg['train']['seed'] + 7,
                                os.path.join(args.run_dir, 'tokens_train.npz'))
     val_data = build_token_dataset(tokenizer, val, 1024, 99, os.path.join(args.run_dir, 'tokens_val.npz'))
-    model = train_transformer(cfg, tokenizer, data, val_data, args.run_dir, args.variant)
+    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant)
     out = args.output or os.path.join(args.run_dir, f'fastmap_{args.variant}.safetensors')
     info = {'variant': args.variant, 'trained_on': f'{args.maps} minus {val_names}',
             'train_seconds_this_invocation': round(time.time() - t0), 'threads': torch.get_num_threads()}
