@@ -22,7 +22,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
@@ -33,6 +32,7 @@ from fastmap_ros.layers import LAYER_NAMES  # noqa: E402
 from fastmap_ros.pipeline import layer_topics  # noqa: E402
 from fastmap_ros.synthetic_maps import (explore_sequence, partial_labels,  # noqa: E402
                                         partial_layer_percent)
+from fastmap_ros.bag_io import empty_grid  # noqa: E402
 from msg_adapters import fill_grid, GridInfo  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_JAZZY)
@@ -49,20 +49,6 @@ def qos(durability=QosDurability.VOLATILE, depth=1) -> Qos:
     zero = QosTime(0, 0)
     return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, durability, zero, zero,
                QosLiveliness.AUTOMATIC, zero, False)
-
-
-def empty_grid():
-    """An empty rosbags nav_msgs/OccupancyGrid (msg_adapters.fill_grid fills it)."""
-    T = TS.types
-    stamp = T['builtin_interfaces/msg/Time'](sec=0, nanosec=0)
-    pose = T['geometry_msgs/msg/Pose'](
-        position=T['geometry_msgs/msg/Point'](x=0.0, y=0.0, z=0.0),
-        orientation=T['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=0.0, w=1.0))
-    info = T['nav_msgs/msg/MapMetaData'](map_load_time=stamp, resolution=0.0, width=0, height=0,
-                                         origin=pose)
-    header = T['std_msgs/msg/Header'](
-        stamp=T['builtin_interfaces/msg/Time'](sec=0, nanosec=0), frame_id='')
-    return TS.types[GRID_TYPE](header=header, info=info, data=np.zeros(0, np.int8))
 
 
 def grid_cdr(info: GridInfo, values) -> bytes:

@@ -1,5 +1,4 @@
 """Map windows: random rotation + crop at 5 cm per cell, and the objmask50 evaluation cases."""
-import json
 import math
 from dataclasses import dataclass
 
@@ -7,8 +6,6 @@ import numpy as np
 
 from .layers import GRID, NUM_LAYERS, PATCH, WINDOW
 from .masking import make_mask, pick_goal
-
-DEFAULT_VAL_FLOORS = ('Forkland_0', 'Merom_0', 'Onaga_0')
 
 
 def load_floors(path: str, names=None, exclude=()) -> dict:
@@ -25,11 +22,6 @@ def load_floors(path: str, names=None, exclude=()) -> dict:
         if v.ndim != 3 or v.shape[0] != NUM_LAYERS:
             raise ValueError(f'{path}:{k} has shape {v.shape}, expected ({NUM_LAYERS}, H, W)')
     return floors
-
-
-def floor_meta(path: str) -> dict:
-    with np.load(path) as z:
-        return json.loads(bytes(z['__meta__'])) if '__meta__' in z.files else {}
 
 
 def rotated_window(floor: np.ndarray, angle_deg: float, rng: np.random.Generator, size: int = WINDOW):

@@ -17,7 +17,7 @@ from .config import load_config
 from .data import load_floors, patch_presence, training_windows
 from .layers import LAYER_NAMES, NUM_LAYERS
 from .masking import make_mask, mask_ratio, pick_goal
-from .tokenizer import binarize, code_entropy_loss, map_to_patches, reconstruction_loss
+from .tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
 
 VARIANTS = ('objmask', 'random')
 
@@ -51,10 +51,6 @@ def _load_state(path, modules: dict, opt):
 def _log(run_dir, record):
     with open(os.path.join(run_dir, 'train_log.jsonl'), 'a') as f:
         f.write(json.dumps(record) + '\n')
-
-
-def _codes(features):
-    return ((features > 0).long() * (2 ** torch.arange(features.shape[-1]))).sum(-1)
 
 
 def _patch_batch(windows, rng, empty_keep, count=None):
@@ -113,7 +109,7 @@ def train_tokenizer(cfg, train_floors, val_floors, run_dir):
         opt.step()
         step += 1
         bar.update(1)
-        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(_codes(features))), bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
+        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(bits_to_index(features))), bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
         if step % cfg['train']['checkpoint_every'] == 0 or step == total:
             model.eval()
             ious = patch_iou(model, val)
