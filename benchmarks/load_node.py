@@ -57,6 +57,7 @@ DRAIN_S = 20.0  # after the last publish, for the newest map to come back
 STOP_S = 30.0  # SIGINT to exit before the node is killed
 POOL_SEEDS = 3  # houses per size; each explored in POOL_STEPS growing maps
 POOL_STEPS = 5
+TR = []
 STAGES = ('adapters_ms', 'model_ms', 'post_ms')
 STOP_STAMP = 1_000_000_000  # stamps (sec) of the maps sent while stopping; size k uses (k+1) M
 
@@ -218,6 +219,7 @@ def run_size(client, size, args, first_sec):
             time.sleep(delay)
         stamp = (first_sec + 1 + k, 0)
         sent[stamp] = client.publish(pool[(k + 1) % len(pool)], stamp)
+        TR.append((stamp[0], sent[stamp]))
     publish_s = time.monotonic() - t0
     last = stamp
     newest = client.wait(lambda: last in client.received, DRAIN_S)
@@ -233,6 +235,7 @@ def run_size(client, size, args, first_sec):
         last_completed = client.last_stamp
         diags = [v for _, v in client.diag[diag_start:]]
     latencies = [1e3 * (received[s] - sent[s]) for s in received]
+    import json; json.dump({'sent': TR, 'recv': [(s[0], t) for s, t in received.items()]}, open('/tmp/bench_trace.json', 'w'))
     completed_node = int(end.get('maps_completed', 0)) - int(base.get('maps_completed', 0))
     dropped_node = int(end.get('maps_dropped', 0)) - int(base.get('maps_dropped', 0))
     # per-map stage times: the status the worker publishes after each completion
@@ -336,15 +339,16 @@ def report(results, memory, stop_s, traceback, shm_left, stages, args, model_lin
              f'{args.duration:g} s per size, loopback DDS'
              f'{" (shared memory profile)" if args.shm_profile else ""}; {model_line}', '',
              '| map | published | completed | dropped (node) | dropped (by stamp) | lost | '
-             'newest completed | latency p50 ms | p95 | p99 | max | adapters ms | model ms | '
-             'post ms |', '|' + '---|' * 14]
+             'newest completed | latency p50 ms | p95 | p99 | max | node ms | adapters ms | '
+             'model ms | post ms |', '|' + '---|' * 15]
     for r in results:
         if 'error' in r:
-            lines.append(f'| {r["size"]}x{r["size"]} | {r["error"]} |' + ' |' * 12)
+            lines.append(f'| {r["size"]}x{r["size"]} | {r["error"]} |' + ' |' * 13)
             continue
         lat = r['latency']
         q = [percentile(lat, p) if lat else None for p in (50, 95, 99, 100)]
-        med = [statistics.median(r['stages'][k]) if r['stages'][k] else None for k in STAGES]
+        med = [statistics.median(r['stages'][k]) if r['stages'][k] else None
+               for k in ('latency_ms',) + STAGES]
         lines.append(' | '.join(
             [f'| {r["size"]}x{r["size"]}', str(r['published']), str(r['completed']),
              str(r['dropped_node']), str(r['dropped_stamp']), str(r['lost']),
@@ -370,8 +374,9 @@ def report(results, memory, stop_s, traceback, shm_left, stages, args, model_lin
                          f'{_fmt(s["transformer"])} | {_fmt(s["decode"])} | '
                          f'{_fmt(s["complete_windows"])} |')
     lines += ['', 'latency: publish of a map here to receipt here of the completed map with its '
-              'stamp (both ends in Python, over DDS); adapters / model / post: the node\'s own '
-              'per-map timings (diagnostics). dropped (node): maps replaced before the worker took '
+              'stamp (both ends in Python, over DDS); node ms: the node\'s own time from the '
+              'input callback to its outputs published; adapters / model / post: the node\'s own '
+              'per-map timings (diagnostics), medians. dropped (node): maps replaced before the worker took '
               'them (latest wins); by stamp: published maps whose completed map never arrived; '
               'lost: neither.']
     return '\n'.join(lines)

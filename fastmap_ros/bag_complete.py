@@ -447,10 +447,9 @@ def replay_through_node(model, rows, prefix: str = '/bag_replay', threads: int =
     The first `warmup` rows are played once before. -> (BagPlayer.play() of the rows, seconds)."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
-    from .completer_node import CompleterNode
+    from .completer_node import CompleterNode, make_executor
     from .demo import BagPlayer
 
     rows = [(topic.replace('/fastmap/', prefix + '/', 1), *rest) for topic, *rest in rows]
@@ -464,7 +463,7 @@ def replay_through_node(model, rows, prefix: str = '/bag_replay', threads: int =
                                  Parameter('goal_topic', value=f'{prefix}/goal'),
                                  Parameter('output_prefix', value=prefix)])
         client = Node('bag_replay_client', context=context)
-        executor = MultiThreadedExecutor(num_threads=3, context=context)
+        executor = make_executor(context)
         executor.add_node(node)
         executor.add_node(client)
         threading.Thread(target=executor.spin, daemon=True).start()

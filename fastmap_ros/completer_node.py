@@ -9,9 +9,13 @@ Service /fastmap/complete (nav_msgs/srv/GetMap) completes the latest map with th
 
 All numeric work is fastmap_ros.pipeline.MapCompleter; this file is transport only. Inference runs
 in one worker thread: callbacks only hand maps over (latest wins; a replaced map counts as dropped).
+Spin the node with make_executor() (a SingleThreadedExecutor): rclpy's MultiThreadedExecutor delayed
+the delivery of 224 x 224 maps by 2 to 740 ms (median 50) on 2 cores, the single-threaded one by
+about 1 ms. The service is a coroutine that awaits the worker, so it never blocks the executor.
 """
 import dataclasses
 import json
+import os
 import sys
 import threading
 import time
@@ -23,11 +27,11 @@ from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
 from std_msgs.msg import String
 
 from msg_adapters import MapFormatError
@@ -44,7 +48,7 @@ MAX_PARTIAL_SETS = 4  # layer sets waiting for their remaining layers
 WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) in this time
 ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
 MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
-SERVICE_TIMEOUT_S = 120.0
+STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 
@@ -117,12 +121,9 @@ def _error_key(e: BaseException) -> tuple:
     return (type(e).__name__,) + where
 
 
-class _Waiter:
-    """A service call waiting for the worker's next completion."""
-
-    def __init__(self):
-        self.event = threading.Event()
-        self.msg = None
+def make_executor(context=None) -> SingleThreadedExecutor:
+    """The executor to spin a CompleterNode with (see the module's docstring for why single)."""
+    return SingleThreadedExecutor(context=context)
 
 
 class CompleterNode(Node):
@@ -177,21 +178,20 @@ class CompleterNode(Node):
         input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                                reliability=ReliabilityPolicy.RELIABLE,
                                durability=DURABILITIES[p['input_durability']])
-        inputs = MutuallyExclusiveCallbackGroup()
         if self.input_format == 'labels':
             self._input_topics = [p['input_topic']]
-            self.create_subscription(OccupancyGrid, p['input_topic'], self._on_labels, input_qos,
-                                     callback_group=inputs)
+            self.create_subscription(OccupancyGrid, p['input_topic'], self._on_labels, input_qos)
         else:
             self._input_topics = layer_topics(p['input_topic'], self.layer_names)
             for index, topic in enumerate(self._input_topics):
                 self.create_subscription(OccupancyGrid, topic,
-                                         lambda msg, i=index: self._on_layer(i, msg), input_qos,
-                                         callback_group=inputs)
+                                         lambda msg, i=index: self._on_layer(i, msg), input_qos)
         self._goal_topic = p['goal_topic']
-        self.create_subscription(String, p['goal_topic'], self._on_goal, 10, callback_group=inputs)
-        self.create_service(GetMap, self._out('complete'), self._on_complete,
-                            callback_group=ReentrantCallbackGroup())
+        self.create_subscription(String, p['goal_topic'], self._on_goal, 10)
+        self.create_service(GetMap, self._out('complete'), self._on_complete)
+        # the worker triggers this after answering service calls: it wakes the executor, which
+        # then resumes the waiting _on_complete coroutines
+        self._wake = self.create_guard_condition(lambda: None)
         self.create_timer(1.0, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -353,11 +353,11 @@ class CompleterNode(Node):
             self.get_logger().info(f'goal: {format_goal(goals, self.layer_names) or "none"}')
         self.publish_diagnostics()
 
-    def _on_complete(self, request, response):
+    async def _on_complete(self, request, response):
         with self._lock:
             have_map = self._pending is not None or self._last_job is not None
             if have_map:
-                waiter = _Waiter()
+                waiter = Future()
                 self._waiters.append(waiter)
                 self._lock.notify_all()
         if not have_map:
@@ -366,13 +366,9 @@ class CompleterNode(Node):
                        f'{", ..." if len(self._input_topics) > 2 else ""}; returned an empty grid')
             self._warn('service', problem, problem)
             return response
-        deadline = time.monotonic() + SERVICE_TIMEOUT_S
-        while not waiter.event.wait(0.1):
-            if not self.context.ok() or self._stop or time.monotonic() > deadline:
-                self.get_logger().warning(f'{self._out("complete")}: no completion in time')
-                return response
-        if waiter.msg is not None:
-            response.map = waiter.msg
+        msg = await waiter  # the worker answers every waiter, also when it stops
+        if msg is not None:
+            response.map = msg
         return response
 
     # --- worker --------------------------------------------------------------------------------------
@@ -387,11 +383,20 @@ class CompleterNode(Node):
                 waiters, self._waiters = self._waiters, []
                 goals = self._goals
             msgs = self._complete(job, goals) if job is not None else None
-            for waiter in waiters:
-                waiter.msg = msgs[COMPLETED_MAP] if msgs else None
-                waiter.event.set()
-        for waiter in self._waiters:
-            waiter.event.set()
+            self._answer(waiters, msgs[COMPLETED_MAP] if msgs else None)
+        with self._lock:
+            waiters, self._waiters = self._waiters, []
+        self._answer(waiters, None)
+
+    def _answer(self, waiters, msg):
+        if not waiters:
+            return
+        for waiter in waiters:
+            waiter.set_result(msg)
+        try:
+            self._wake.trigger()
+        except Exception:  # guard condition gone during shutdown: nobody is waiting any more
+            pass
 
     def _complete(self, job, goals):
         """Complete one job and publish its outputs; -> output messages, or None on failure."""
@@ -472,8 +477,16 @@ class CompleterNode(Node):
             self._stop = True
             self._lock.notify_all()
         if self._worker.is_alive() and threading.current_thread() is not self._worker:
-            self._worker.join(timeout=30.0)
+            # a long completion (a large map) is not waited for: its result would be discarded
+            self._worker.join(timeout=STOP_WAIT_S)
+            if self._worker.is_alive():
+                self.get_logger().info('stopping during a completion; its result is discarded')
         return super().destroy_node()
+
+    @property
+    def completing(self) -> bool:
+        """The worker thread is still running (after destroy_node: inside an abandoned completion)."""
+        return self._worker.is_alive()
 
 
 def main(args=None):
@@ -485,7 +498,7 @@ def main(args=None):
         except Exception as e:  # configuration or model file errors: say why, no traceback
             get_logger('completer').fatal(f'cannot start: {type(e).__name__}: {e}')
             return 1
-        executor = MultiThreadedExecutor(num_threads=4)
+        executor = make_executor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -493,14 +506,15 @@ def main(args=None):
     finally:
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
-            # rclpy 7.1's Executor.shutdown does not wait for callbacks already handed to the
-            # thread pool; let them finish before the node's entities are destroyed
-            pool = getattr(executor, '_executor', None)
-            if pool is not None:
-                pool.shutdown(wait=True)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if node is not None and node.completing:
+        # a normal interpreter exit would run C++ static destructors under the worker's running
+        # torch ops (std::terminate, SIGABRT); the ROS entities are gone already
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 if __name__ == '__main__':

@@ -272,12 +272,11 @@ def main(argv=None):
 
     import rclpy
     from rclpy.context import Context
-    from rclpy.executors import MultiThreadedExecutor
     from rclpy.node import Node
     from rclpy.parameter import Parameter
 
     from msg_adapters import grid_values
-    from .completer_node import CompleterNode
+    from .completer_node import CompleterNode, make_executor
 
     context = Context()
     rclpy.init(args=['fastmap_demo'], context=context)
@@ -290,7 +289,7 @@ def main(argv=None):
         node = CompleterNode('completer', context=context, parameter_overrides=params)
         client = Node('fastmap_demo_player', context=context)
         nodes = [node, client]
-        executor = MultiThreadedExecutor(num_threads=4, context=context)
+        executor = make_executor(context)
         for n in nodes:
             executor.add_node(n)
         thread = threading.Thread(target=executor.spin, daemon=True)

@@ -33,25 +33,28 @@ def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resol
     """layers (16, H, W) in [0, 1], observed (H, W) bool, resolution in metres per cell, goals: layer
     indices (empty: unconditional). Returns (probs (16, H, W) float32, goal_likelihood (H, W) float32)."""
     C, H, W = layers.shape
+    layers = np.asarray(layers, np.float32)
     scale = resolution / RESOLUTION_M
     h5 = max(1, int(round(H * scale)))
     w5 = max(1, int(round(W * scale)))
-    ry = resample_index(h5, RESOLUTION_M, resolution, H)
-    rx = resample_index(w5, RESOLUTION_M, resolution, W)
-    lay5 = layers[:, ry][:, :, rx].astype(np.float32)
-    obs5 = observed[ry][:, rx]
+    native = (h5, w5) == (H, W)  # a 5 cm map (or one that rounds to its own size): no resampling
+    if native:
+        lay5, obs5 = layers, observed
+    else:
+        ry = resample_index(h5, RESOLUTION_M, resolution, H)
+        rx = resample_index(w5, RESOLUTION_M, resolution, W)
+        lay5, obs5 = layers[:, ry][:, :, rx], observed[ry][:, rx]
     Hp, Wp = max(h5, WINDOW), max(w5, WINDOW)
-    lay_p = np.zeros((C, Hp, Wp), np.float32)
-    obs_p = np.ones((Hp, Wp), bool)  # padding beyond the map is observed empty space
-    lay_p[:, :h5, :w5] = lay5
-    obs_p[:h5, :w5] = obs5
+    if (Hp, Wp) == (h5, w5):
+        lay_p, obs_p = lay5, obs5
+    else:
+        lay_p = np.zeros((C, Hp, Wp), np.float32)
+        obs_p = np.ones((Hp, Wp), bool)  # padding beyond the map is observed empty space
+        lay_p[:, :h5, :w5] = lay5
+        obs_p[:h5, :w5] = obs5
     boxes = [(y, x) for y in window_starts(Hp, overlap) for x in window_starts(Wp, overlap)]
     goal_list = list(goals) if len(goals) else [-1]
     jobs = [(b, g) for b in boxes for g in goal_list]
-    acc = np.zeros((C, Hp, Wp), np.float32)
-    acc_gl = np.zeros((Hp, Wp), np.float32)
-    acc_w = np.zeros((Hp, Wp), np.float32)
-    weight = blend_weight()
     results = {}
     for s in range(0, len(jobs), max_batch):
         chunk = jobs[s:s + max_batch]
@@ -61,20 +64,33 @@ def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resol
                                            conditional=conditional and goal_list != [-1])
         for k, (box, g) in enumerate(chunk):
             results.setdefault(box, []).append((probs[k], gl[k]))
-    for (y, x), runs in results.items():
-        p = np.stack([r[0] for r in runs])
-        gl = np.stack([r[1] for r in runs])
-        p, gl = merge_goals(p, gl) if len(runs) > 1 else (p[0], gl[0])
-        acc[:, y:y + WINDOW, x:x + WINDOW] += p * weight
-        acc_gl[y:y + WINDOW, x:x + WINDOW] += gl * weight
-        acc_w[y:y + WINDOW, x:x + WINDOW] += weight
-    probs5 = (acc / acc_w)[:, :h5, :w5]
-    gl5 = (acc_gl / acc_w)[:h5, :w5]
+    merged = {}
+    for box, runs in results.items():
+        merged[box] = merge_goals(np.stack([r[0] for r in runs]), np.stack([r[1] for r in runs])) \
+            if len(runs) > 1 else runs[0]
+    if len(boxes) == 1:  # one window: nothing to blend
+        probs5, gl5 = (a[..., :h5, :w5] for a in merged[boxes[0]])
+    else:
+        acc = np.zeros((C, Hp, Wp), np.float32)
+        acc_gl = np.zeros((Hp, Wp), np.float32)
+        acc_w = np.zeros((Hp, Wp), np.float32)
+        weight = blend_weight()
+        for (y, x), (p, gl) in merged.items():
+            acc[:, y:y + WINDOW, x:x + WINDOW] += p * weight
+            acc_gl[y:y + WINDOW, x:x + WINDOW] += gl * weight
+            acc_w[y:y + WINDOW, x:x + WINDOW] += weight
+        probs5 = (acc / acc_w)[:, :h5, :w5]
+        gl5 = (acc_gl / acc_w)[:h5, :w5]
+    if native and len(boxes) == 1:
+        # complete_windows pasted the observed cells back already, on this very grid
+        return np.ascontiguousarray(probs5), np.ascontiguousarray(gl5)
     # back to the input geometry, then the input's own observed cells exactly as given
-    by = resample_index(H, resolution, RESOLUTION_M, h5)
-    bx = resample_index(W, resolution, RESOLUTION_M, w5)
-    probs = probs5[:, by][:, :, bx]
-    gl = gl5[by][:, bx]
+    if native:
+        probs, gl = probs5, gl5
+    else:
+        by = resample_index(H, resolution, RESOLUTION_M, h5)
+        bx = resample_index(W, resolution, RESOLUTION_M, w5)
+        probs, gl = probs5[:, by][:, :, bx], gl5[by][:, bx]
     probs = np.where(observed[None], layers, probs).astype(np.float32)
     if goal_list != [-1]:
         gl = np.where(observed, layers[goal_list].max(0), gl)

@@ -19,13 +19,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from fastmap_ros.completer_node import CompleterNode
+from fastmap_ros.completer_node import CompleterNode, make_executor
 from fastmap_ros.demo import BagPlayer, stamp_of, TopicLog
 from fastmap_ros.goals import parse_goal
 from fastmap_ros.pipeline import layer_topic_name, layer_topics, MapCompleter
@@ -65,7 +64,7 @@ class Harness:
                                  Parameter('output_prefix', value=LAYERS_PREFIX),
                                  Parameter('publish_layers', value=True)])
         self.client = Node('fastmap_test_client', context=self.context)
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor = make_executor(self.context)
         for node in (self.labels_node, self.layers_node, self.client):
             self.executor.add_node(node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -423,3 +422,56 @@ def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
         for proc in procs.values():
             if proc.poll() is None:
                 proc.kill()
+
+
+def test_stop_during_a_long_completion_is_prompt(tmp_path):
+    """A signal that arrives while a large map is being completed (here 1400 x 1400 cells, three
+    goals, one thread: many seconds of work) stops the node within STOP_S, without a traceback; the
+    running completion is abandoned and said so in the log."""
+    domain = int(os.environ['ROS_DOMAIN_ID']) + 101
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
+    cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args', '-p', 'threads:=1',
+           '-p', 'goal:=chair, bed, toilet']
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines = []
+    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
+    reader.start()
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    client = Node('fastmap_stop_test', context=context)
+    completed = []
+    executor = make_executor(context)
+    executor.add_node(client)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        pub = client.create_publisher(OccupancyGrid, '/fastmap/semantic_map', reliable)
+        client.create_subscription(OccupancyGrid, '/fastmap/completed_map',
+                                   lambda msg: completed.append(msg), LATCHED)
+        deadline = time.monotonic() + 60.0
+        while pub.get_subscription_count() < 1:
+            assert proc.poll() is None and time.monotonic() < deadline, ''.join(lines)
+            time.sleep(0.05)
+        labels = np.full((1400, 1400), -1, np.int8)
+        labels[:, :700] = 1  # the left half observed floor, the right half unknown
+        pub.publish(fill_grid(OccupancyGrid(), GridInfo(1400, 1400, 0.05, frame_id='map'), labels))
+        time.sleep(2.0)
+        assert not completed, 'the large map was completed before the signal: the test needs more work'
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=TIMEOUT)
+        stop_s = time.monotonic() - sent
+        reader.join(timeout=5.0)
+        output = ''.join(lines)
+        print(f'stopped {stop_s:.2f} s after SIGINT during a completion')
+        assert proc.returncode == 0, output
+        assert 'Traceback' not in output, output
+        assert 'stopping during a completion' in output, output
+        assert stop_s < STOP_S, output
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        executor.shutdown(timeout_sec=2.0)
+        client.destroy_node()
+        rclpy.try_shutdown(context=context)
