@@ -3,7 +3,8 @@
 
     python benchmarks/load_node.py [--rate 30] [--duration 300] [--size 224 [448 896 ...]]
                                    [--threads 2] [--goal chair] [--stages] [--shm-profile]
-                                   [--model PATH] [--domain-id N]
+                                   [--model PATH] [--backend B] [--domain-id N]
+                                   [--configs MODEL:BACKEND ...]
 
 Starts `python -m fastmap_ros.completer_node --ros-args -p threads:=N` as a child process, in a ROS
 domain of its own restricted to this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). For each
@@ -23,6 +24,11 @@ a different map each time) on /fastmap/semantic_map at --rate Hz for --duration 
   count, node idle): tokenizer encode (FastMap.tokens_in), transformer (FastMap.token_probs), and
   the decode (the rest of FastMap.complete_windows: patch table lookup, likelihood, paste-back).
 
+With --configs, one node per MODEL:BACKEND (default = the shipped model, vitb = ViT-B with random
+weights as in `python -m fastmap_ros bench`, or a path) runs after the other in this one run, and a
+last table gives each one's end-to-end latency as a speed-up against the vitb config.
+
+Issue 5 (end to end vs ViT-B): --configs default:torch default:auto vitb:torch --rate 2 --duration 20
 Issue 3 (size sweep): --size 224 448 896 --rate 10 --duration 30 --stages
 Issue 5 (10 maps/s of 224 x 224 without drops): --rate 10 --duration 30 --size 224
 Load (memory over time): the defaults (--rate 30 --duration 300).
@@ -188,13 +194,13 @@ class Client:
         self.thread.join(timeout=5.0)
 
 
-def start_node(args, env, log_path):
+def start_node(args, env, log_path, model='', backend='torch'):
     cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args',
-           '-p', f'threads:={args.threads}']
+           '-p', f'threads:={args.threads}', '-p', f'backend:={backend}']
     if args.goal:
         cmd += ['-p', f'goal:={args.goal}']
-    if args.model:
-        cmd += ['-p', f'model_path:={args.model}']
+    if model:
+        cmd += ['-p', f'model_path:={model}']
     log = open(log_path, 'w')
     return subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT), log
 
@@ -333,6 +339,47 @@ def stop_under_load(client, proc, size, args):
     return seconds
 
 
+def vitb_model(threads) -> str:
+    """The ViT-B (random weights) model file of `python -m fastmap_ros bench`, made if missing."""
+    from fastmap_ros.backends import user_cache_dir
+    from fastmap_ros.bench import work_prepare
+    path = os.path.join(user_cache_dir(), 'bench', 'fastmap_vitb_random_seed0.safetensors')
+    if not os.path.isfile(path):
+        work_prepare({'model': path, 'config': str(ROOT / 'params' / 'fastmap_vitb.yaml'),
+                      'threads': threads})
+    return path
+
+
+def parse_config(text, args):
+    """'MODEL:BACKEND' (MODEL: default, vitb or a path) -> (label, model path or '', backend)."""
+    model, _, backend = text.rpartition(':') if ':' in text else (text, '', 'torch')
+    if backend not in ('auto', 'torch', 'onnx', 'onnx-int8'):
+        raise SystemExit(f'--configs {text!r}: unknown backend {backend!r}')
+    path = {'default': args.model, 'vitb': None}.get(model, model)
+    return text, (vitb_model(args.threads) if path is None else path), backend
+
+
+def ratio_table(runs) -> str:
+    """End-to-end latency of every config against the first one whose model is vitb."""
+    base = next((r for r in runs if r['label'].startswith('vitb')), None)
+    if base is None:
+        return ''
+    lines = ['| config | map | latency p50 ms | mean ms | p50 speed-up vs ' + base['label'] +
+             ' | mean speed-up | node ms (callback to outputs) | speed-up |', '|' + '---|' * 8]
+    for r in runs:
+        for res, ref in zip(r['results'], base['results']):
+            if 'error' in res or 'error' in ref or not res['latency'] or not ref['latency']:
+                continue
+            node = [statistics.median(x['stages']['latency_ms']) if x['stages']['latency_ms'] else
+                    float('nan') for x in (res, ref)]
+            p50, ref_p50 = percentile(res['latency'], 50), percentile(ref['latency'], 50)
+            mean, ref_mean = statistics.mean(res['latency']), statistics.mean(ref['latency'])
+            lines.append(f'| {r["label"]} | {res["size"]}x{res["size"]} | {p50:.1f} | {mean:.1f} | '
+                         f'{ref_p50 / p50:.2f}x | {ref_mean / mean:.2f}x | {node[0]:.1f} | '
+                         f'{node[1] / node[0]:.2f}x |')
+    return '\n'.join(lines)
+
+
 def report(results, memory, stop_s, traceback, shm_left, stages, args, model_line):
     lines = [f'Completer node under load: {_cpu_name()}, {os.cpu_count()} cores, node threads='
              f'{args.threads}, goal {args.goal or "none"}, {args.rate:g} maps/s for '
@@ -391,6 +438,11 @@ def main(argv=None):
     ap.add_argument('--threads', type=int, default=2, help='node inference threads (default 2)')
     ap.add_argument('--goal', default='chair', help='goal of the node ("" = none)')
     ap.add_argument('--model', default='', help='model .safetensors (default: the shipped one)')
+    ap.add_argument('--backend', default='torch', help='node backend (torch, onnx, onnx-int8, auto)')
+    ap.add_argument('--configs', nargs='+', default=[], metavar='MODEL:BACKEND',
+                    help='several nodes one after the other in this run, e.g. default:torch '
+                         'default:auto vitb:torch (vitb: ViT-B with random weights, the bench\'s); '
+                         'adds a table of end-to-end speed-ups against the vitb config')
     ap.add_argument('--stages', action='store_true',
                     help='also time FastMap encode / transformer / decode in this process')
     ap.add_argument('--stage-maps', type=int, default=3, help='maps per size for --stages')
@@ -405,16 +457,39 @@ def main(argv=None):
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if args.shm_profile:
         os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(SHM_PROFILE)
+    configs = [parse_config(c, args) for c in args.configs] or [('', args.model, args.backend)]
+    client = Client(domain)
+    runs = []
+    try:
+        for k, (label, model, backend) in enumerate(configs):
+            if label:
+                print(f'== {label}', flush=True)
+            runs.append(run_config(client, args, model, backend, label, first=k * 10))
+    finally:
+        client.close()
+    for run in runs:
+        if run['label']:
+            print(f'\n### {run["label"]}\n')
+        print(run['text'])
+    table = ratio_table(runs)
+    if table:
+        print('\nEnd to end, every config against ViT-B in the same run:\n')
+        print(table)
+    return 0
+
+
+def run_config(client, args, model, backend, label, first):
+    """One node (model, backend) through every --size, the stop under load, and its report."""
     tmp = Path(tempfile.mkdtemp(prefix='fastmap_load_'))
     env = dict(os.environ, ROS_LOG_DIR=str(tmp / 'ros_log'), PYTHONUNBUFFERED='1')
-    client = Client(domain)
     shm_before = shm_segments()
-    proc, log = start_node(args, env, tmp / 'node.log')
+    layers_before = len(client.layers)
+    proc, log = start_node(args, env, tmp / 'node.log', model, backend)
     memory = Memory(proc.pid)
     results, stop_s, stages = [], None, None
     try:
-        if not client.wait(lambda: client.layers or proc.poll() is not None, START_S) \
-                or proc.poll() is not None:
+        if not client.wait(lambda: len(client.layers) > layers_before or proc.poll() is not None,
+                           START_S) or proc.poll() is not None:
             raise SystemExit(f'the node did not come up:\n{(tmp / "node.log").read_text()}')
         deadline = time.monotonic() + 10.0
         while client.pub.get_subscription_count() < 1 and time.monotonic() < deadline:
@@ -423,7 +498,7 @@ def main(argv=None):
         memory.start()
         for k, size in enumerate(args.size):
             print(f'{size}x{size}: {args.rate:g} maps/s for {args.duration:g} s ...', flush=True)
-            results.append(run_size(client, size, args, first_sec=(k + 1) * 1_000_000))
+            results.append(run_size(client, size, args, first_sec=(first + k + 1) * 1_000_000))
         memory.stop.set()
         memory.join()
         memory.read()  # at the end
@@ -434,20 +509,19 @@ def main(argv=None):
             proc.kill()
             proc.wait()
         log.close()
-        client.close()
     output = (tmp / 'node.log').read_text()
     model_line = next((line.split(']: ', 1)[-1].split(';')[0] for line in output.splitlines()
                        if '[completer]: model ' in line), 'model ?')
     shm_left = shm_segments() - shm_before
     if args.stages:
         stages = stage_split(args.size, args)
-    print(report(results, memory, stop_s, 'Traceback' in output, shm_left, stages, args,
-                 model_line))
+    text = report(results, memory, stop_s, 'Traceback' in output, shm_left, stages, args,
+                  model_line)
     problems = [line for line in output.splitlines() if '[WARN]' in line or '[ERROR]' in line]
     if problems:
-        print(f'\nnode log ({tmp / "node.log"}): {len(problems)} WARN/ERROR lines, first: '
-              f'{problems[0]}')
-    return 0
+        text += (f'\n\nnode log ({tmp / "node.log"}): {len(problems)} WARN/ERROR lines, first: '
+                 f'{problems[0]}')
+    return {'label': label, 'results': results, 'text': text}
 
 
 if __name__ == '__main__':

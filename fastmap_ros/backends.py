@@ -12,11 +12,18 @@ not load or match is exported again. auto's decision is cached in `<stem>.<sha16
 per thread count, core count and library versions (not when an ORT backend failed: the next load
 tries again).
 Nothing here is required to run: any failure logs a warning and the model runs on torch.
+
+is_prepared() says whether a backend would load without exporting or measuring; prepare() does that
+work in a child process (`python -m fastmap_ros.backends MODEL --backend B --threads N`), so that a
+running model (the node's, see FastMap(background=True)) is not traced while it serves maps.
 """
+import argparse
 import hashlib
 import json
 import logging
 import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -184,7 +191,7 @@ def _write_json(path: str, data: dict):
 
 def decide_auto(model, threads: int, paths: dict, sha: str):
     """-> (name, runner) of auto's choice, from the cached decision or measured now."""
-    key = f'threads={threads};cpus={os.cpu_count()};{_versions()}'
+    key = _decision_key(threads)
     cached = _read_json(paths['decision'])
     entry = cached.get('decisions', {}).get(key) if cached.get('sha256') == sha else None
     if entry:
@@ -211,6 +218,55 @@ def decide_auto(model, threads: int, paths: dict, sha: str):
     return name, (None if name == 'torch' else runners[name])
 
 
+def _decision_key(threads: int) -> str:
+    return f'threads={threads};cpus={os.cpu_count()};{_versions()}'
+
+
+def is_prepared(model_path: str, backend: str, threads: int) -> bool:
+    """True when select_backend(backend) needs no export and no measurement: the graph (and for
+    auto its cached decision for these threads, cores and versions) is there."""
+    if backend == 'torch':
+        return True
+    try:
+        sha = file_sha256(model_path)
+        paths = cache_paths(model_path, sha)
+        if backend in ORT_BACKENDS:
+            return os.path.isfile(paths[backend])
+        cached = _read_json(paths['decision'])
+        entry = cached.get('decisions', {}).get(_decision_key(threads)) if cached.get('sha256') == sha else None
+        return bool(entry) and (entry['backend'] == 'torch' or os.path.isfile(paths[entry['backend']]))
+    except Exception:  # noqa: BLE001 - anything odd: not prepared
+        return False
+
+
+def prepare(model_path: str, backend: str, threads: int, timeout: float = 600.0,
+            started=None) -> bool:
+    """Make the exports (and auto's decision) of a backend in a child process. -> success.
+    started(proc): called with the child's Popen (to kill it when the caller stops first)."""
+    cmd = [sys.executable, '-m', 'fastmap_ros.backends', model_path, '--backend', backend,
+           '--threads', str(threads)]
+    try:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    except OSError as e:
+        log.warning('fastmap: preparing backend %s failed: %s', backend, e)
+        return False
+    if started is not None:
+        started(proc)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        log.warning('fastmap: preparing backend %s took over %.0f s; stopped it', backend, timeout)
+        return False
+    if proc.returncode < 0:  # killed: the caller stops
+        return False
+    if proc.returncode != 0:
+        log.warning('fastmap: preparing backend %s failed: %s', backend,
+                    (err.strip().splitlines() or [f'exit {proc.returncode}'])[-1])
+    return proc.returncode == 0 and is_prepared(model_path, backend, threads)
+
+
 def select_backend(model, backend: str = None, threads: int = None):
     """-> (name, runner): runner is None for torch (FastMap's own path), else a callable
     (layers, observed, goals, conditional, min_observed) -> (tokens, masked, probs) torch tensors.
@@ -235,3 +291,21 @@ def select_backend(model, backend: str = None, threads: int = None):
     except Exception as e:  # noqa: BLE001 - the node must start whatever went wrong here
         log.warning('fastmap: backend %s failed (%s: %s); running on torch', backend, type(e).__name__, e)
         return 'torch', None
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog='python -m fastmap_ros.backends',
+                                 description='Export and cache a model\'s ONNX Runtime backend(s).')
+    ap.add_argument('model')
+    ap.add_argument('--backend', choices=BACKENDS, default='auto')
+    ap.add_argument('--threads', type=int, default=None)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format='%(message)s')
+    from .inference import FastMap
+    model = FastMap(args.model, threads=args.threads, backend=args.backend)
+    print(f'{args.model}: backend {model.backend}')
+    return 0 if model.backend != 'torch' or args.backend in ('torch', 'auto') else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -133,10 +133,12 @@ class CompleterNode(Node):
         (tests share one); kwargs go to rclpy.node.Node (parameter_overrides, context, ...)."""
         super().__init__(node_name, **kwargs)
         p = self._declare_startup_parameters()
+        self._owns_model = model is None
         self.completer = MapCompleter(
             model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
             overlap=p['window_overlap'], smoothing=p['likelihood_smoothing'],
-            publish_layers=p['publish_layers'], max_cells=p['max_cells'])
+            publish_layers=p['publish_layers'], max_cells=p['max_cells'], background=True,
+            on_backend=self._on_backend)
         model = self.completer.model
         names = self.declare_parameter(
             'layer_names', list(model.layer_names),
@@ -204,12 +206,18 @@ class CompleterNode(Node):
                             + ([self._out(COMPLETED_MAP + '/<layer>')]
                                if self.completer.publish_layers else [])
                             + [self._out('layers'), '/diagnostics'])
+        preparing = (f' (preparing {model.preparing} in the background)'
+                     if model.preparing else '')
         self.get_logger().info(
             f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
-            f'backend={model.backend}, threads={p["threads"]}; input {self.input_format} on {inputs_text} '
+            f'backend={model.backend}{preparing}, threads={p["threads"]}; input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self._goal_topic} '
             f'(now {format_goal(self._goals, self.layer_names) or "none"}); '
             f'output {outputs}; service {self._out("complete")}')
+
+    def _on_backend(self, name):
+        """The background preparation of the backend finished (called from its thread)."""
+        self.get_logger().info(f'backend={name} from now on')
 
     def output_topic(self, name: str) -> str:
         """Full name of an output topic or service, e.g. 'completed_map' -> '/fastmap/completed_map'."""
@@ -231,9 +239,10 @@ class CompleterNode(Node):
         specs = [
             ('model_path', '', _describe('FastMap model (.safetensors); empty: the shipped default.')),
             ('threads', 2, _describe('CPU threads for inference.', int_range=(1, 64))),
-            ('backend', 'torch', _describe(
+            ('backend', 'auto', _describe(
                 'Inference backend: torch, onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or '
-                'auto (fastest that passes the accuracy gate; exports once, cached beside the model).')),
+                'auto (fastest that passes the accuracy gate). An ONNX export not cached yet is made '
+                'in a child process while the node runs on torch; cached beside the model.')),
             ('input_format', 'labels', _describe(
                 'labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; '
                 'layers: one 0..100 percent grid per layer on input_topic/<layer>.')),
@@ -452,6 +461,7 @@ class CompleterNode(Node):
                       **{k: f'{v:.1f}' for k, v in self._timings.items()},
                       **{k: str(v) for k, v in self._stats.items()},
                       'model': self.completer.model.name,
+                      'backend': self.completer.model.backend,
                       'goal': format_goal(self._goals, self.layer_names),
                       'input_format': self.input_format}
         return values
@@ -476,6 +486,8 @@ class CompleterNode(Node):
         with self._lock:
             self._stop = True
             self._lock.notify_all()
+        if self._owns_model:
+            self.completer.model.cancel_preparation()
         if self._worker.is_alive() and threading.current_thread() is not self._worker:
             # a long completion (a large map) is not waited for: its result would be discarded
             self._worker.join(timeout=STOP_WAIT_S)

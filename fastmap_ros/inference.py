@@ -1,11 +1,13 @@
 """FastMap inference on 224 x 224 windows: encode observed patches, fill masked tokens with the mask
 transformer, decode through the tokenizer's exact patch table, paste observed cells back."""
 import os
+import threading
 
 import numpy as np
 import torch
 
-from .backends import select_backend
+from .backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
+                       select_backend)
 from .checkpoint import DEFAULT_MODEL, load_model
 from .data import patch_mask_to_cells
 from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH, WINDOW
@@ -24,10 +26,14 @@ class FastMap:
     token; otherwise it is encoded from its observed cells (unobserved ones read as empty).
     backend: where the token step (encode + transformer + softmax) runs, one of backends.BACKENDS
     ('torch', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend says which
-    one it got (an ONNX Runtime problem falls back to torch with a warning)."""
+    one it got (an ONNX Runtime problem falls back to torch with a warning).
+    background: when the backend needs an export or auto's measurement first, run on torch now and
+    prepare it in a child process, switching once it is ready (then on_backend(name) is called);
+    a start that never waits for an export (the node)."""
 
     def __init__(self, model_path: str = None, threads: int = None, decode: str = 'argmax',
-                 min_observed: float = 0.5, backend: str = None):
+                 min_observed: float = 0.5, backend: str = None, background: bool = False,
+                 on_backend=None):
         if decode not in DECODE_MODES:
             raise ValueError(f'decode must be one of {DECODE_MODES}, not {decode!r}')
         if threads:
@@ -40,7 +46,41 @@ class FastMap:
         self.mask_index = self.transformer.mask_index
         # (2^b, C*16*16): decoded probabilities of every token; decoding is a lookup / matmul
         self.table = self.tokenizer.patch_table().reshape(self.tokenizer.vocab_size, -1)
-        self.backend, self._runner = select_backend(self, backend, threads)
+        requested = backend or os.environ.get(ENV_BACKEND) or 'torch'
+        self._threads = int(threads or torch.get_num_threads())
+        self.preparing = None  # the backend being prepared in the background, if any
+        self._child, self._cancelled = None, False
+        if background and requested in ('auto',) + ORT_BACKENDS and \
+                not is_prepared(self.path, requested, self._threads):
+            self.backend, self._runner = 'torch', None
+            self.preparing = requested
+            threading.Thread(target=self._prepare_backend, args=(requested, on_backend),
+                             name='fastmap_backend', daemon=True).start()
+        else:
+            self.backend, self._runner = select_backend(self, backend, threads)
+
+    def _prepare_backend(self, backend, on_backend):
+        try:
+            if prepare(self.path, backend, self._threads, started=self._keep_child):
+                name, runner = select_backend(self, backend, self._threads)
+                self._runner, self.backend = runner, name  # the next call uses it
+        except Exception as e:  # noqa: BLE001 - stay on torch
+            backend_log.warning('fastmap: backend %s not prepared (%s); staying on torch', backend, e)
+        self.preparing = None
+        if on_backend is not None and not self._cancelled:
+            on_backend(self.backend)
+
+    def _keep_child(self, proc):
+        self._child = proc
+        if self._cancelled:
+            proc.kill()
+
+    def cancel_preparation(self):
+        """Stop a background preparation (its child process); the model stays on its backend."""
+        self._cancelled = True
+        child = self._child
+        if child is not None and child.poll() is None:
+            child.kill()
 
     @property
     def name(self) -> str:
@@ -77,11 +117,12 @@ class FastMap:
         observed = torch.as_tensor(np.asarray(observed, dtype=bool))
         goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
         B = layers.shape[0]
-        if self._runner is None:
+        runner = self._runner  # read once: a background preparation may switch it
+        if runner is None:
             tokens, masked = self.tokens_in(layers, observed)
             probs = self.token_probs(tokens, goals, conditional)
         else:
-            tokens, masked, probs = self._runner(layers, observed, goals, conditional, self.min_observed)
+            tokens, masked, probs = runner(layers, observed, goals, conditional, self.min_observed)
         # observed patches decode their own token by table lookup; only masked patches need the
         # expectation under the transformer's distribution (or its argmax)
         own = tokens.clamp_max(self.mask_index - 1)

@@ -133,9 +133,11 @@ class MapCompleter:
     def __init__(self, model: FastMap = None, *, model_path: str = None, threads: int = None,
                  backend: str = None, overlap: float = 0.25, smoothing: float = 0.0,
                  publish_layers: bool = False, max_cells: int = DEFAULT_MAX_CELLS,
-                 threshold: float = 0.5):
-        self.model = model if model is not None else FastMap(model_path or None, threads=threads,
-                                                             backend=backend)
+                 threshold: float = 0.5, background: bool = False, on_backend=None):
+        """background, on_backend: as FastMap's (prepare an ORT backend without waiting for it)."""
+        self.model = model if model is not None else FastMap(
+            model_path or None, threads=threads, backend=backend, background=background,
+            on_backend=on_backend)
         self.overlap = overlap
         self.smoothing = smoothing
         self.publish_layers = bool(publish_layers)

@@ -58,8 +58,11 @@ def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resol
     results = {}
     for s in range(0, len(jobs), max_batch):
         chunk = jobs[s:s + max_batch]
-        win_l = np.stack([lay_p[:, y:y + WINDOW, x:x + WINDOW] for (y, x), _ in chunk])
-        win_o = np.stack([obs_p[y:y + WINDOW, x:x + WINDOW] for (y, x), _ in chunk])
+        if len(chunk) == 1 and lay_p.shape[1:] == (WINDOW, WINDOW):  # the map is one window
+            win_l, win_o = lay_p[None], obs_p[None]
+        else:
+            win_l = np.stack([lay_p[:, y:y + WINDOW, x:x + WINDOW] for (y, x), _ in chunk])
+            win_o = np.stack([obs_p[y:y + WINDOW, x:x + WINDOW] for (y, x), _ in chunk])
         probs, gl = model.complete_windows(win_l, win_o, [g for _, g in chunk],
                                            conditional=conditional and goal_list != [-1])
         for k, (box, g) in enumerate(chunk):

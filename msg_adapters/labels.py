@@ -36,6 +36,25 @@ def _priority_order(present):
     return np.lexsort((np.arange(len(present)), cells, is_floor))
 
 
+MAX_MASK_LAYERS = 16  # up to this many layers, the winner comes from a lookup table
+# highest set bit of every 16-bit value (-1 for 0)
+_TOP_BIT = np.full(1 << MAX_MASK_LAYERS, -1, np.int8)
+for _b in range(MAX_MASK_LAYERS):
+    _TOP_BIT[1 << _b:] = _b
+
+
+def _winners_by_mask(present, order):
+    """Label of the highest-priority present layer per cell (EMPTY where none), for C <= 16
+    layers: a cell's present layers as one integer, bit C - 1 - rank for the layer of priority rank
+    `rank`; its highest set bit names the winner. Faster than an argmax over the layer axis."""
+    C = len(order)
+    mask = np.zeros(present.shape[1:], np.uint16)
+    for rank, layer in enumerate(order):
+        mask |= present[layer].view(np.uint8).astype(np.uint16) << np.uint16(C - 1 - rank)
+    label_of_bit = np.concatenate([[EMPTY], order[::-1] + 1]).astype(np.int8)  # index: bit + 1
+    return label_of_bit[_TOP_BIT[mask].astype(np.intp) + 1]
+
+
 def layers_to_labels(layers, threshold=0.5, observed=None):
     """Label grid int8 (H, W) of layers (C, H, W); a layer is present where value >= threshold.
 
@@ -46,9 +65,13 @@ def layers_to_labels(layers, threshold=0.5, observed=None):
         raise ValueError(f'need 1..127 layers to fit int8 labels, got {len(layers)}')
     present = layers >= threshold
     order = _priority_order(present)
-    winner_rank = present[order].argmax(axis=0)  # first present layer in priority order
-    any_present = present.any(axis=0)
-    labels = np.where(any_present, order.astype(np.int8)[winner_rank] + 1, EMPTY).astype(np.int8)
+    if len(layers) <= MAX_MASK_LAYERS:
+        labels = _winners_by_mask(present, order)
+    else:
+        winner_rank = present[order].argmax(axis=0)  # first present layer in priority order
+        labels = np.where(present.any(axis=0), order.astype(np.int8)[winner_rank] + 1,
+                          EMPTY).astype(np.int8)
+    any_present = labels != EMPTY
     if observed is not None:
         observed = np.asarray(observed, dtype=bool)
         if observed.shape != labels.shape:

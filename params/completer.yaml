@@ -5,7 +5,8 @@ completer:
   ros__parameters:
     model_path: ''                 # FastMap .safetensors; '' = the shipped default model
     threads: 2                     # CPU threads for inference (1..64)
-    backend: torch                 # torch | onnx | onnx-int8 | auto (fastest passing the accuracy gate)
+    backend: auto                  # torch | onnx | onnx-int8 | auto (fastest passing the accuracy gate;
+                                   # an export not cached yet is made in the background, on torch meanwhile)
     input_format: labels           # labels: one label grid on input_topic
                                    # layers: one 0..100 grid per layer on input_topic/<layer>
     input_topic: /fastmap/semantic_map

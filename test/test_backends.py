@@ -5,12 +5,15 @@ a fake exporter that copies that graph, so no test exports twice."""
 import logging
 import os
 import shutil
+import threading
+import time
 
 import numpy as np
 import pytest
 import torch
 
 from fastmap_ros import backends, onnx_backend
+from fastmap_ros.backends import gate_inputs
 from fastmap_ros.inference import FastMap
 from model_fixtures import make_tiny_model
 
@@ -209,3 +212,35 @@ def test_backend_argument(tmp_path, monkeypatch):
         FastMap(path, threads=1, backend='tensorrt')
     monkeypatch.delenv(backends.ENV_BACKEND, raising=False)
     assert FastMap(path, threads=1).backend == 'torch'
+
+
+def test_background_preparation_starts_on_torch_then_switches(small, tmp_path, caplog):
+    """background=True: no waiting for an export at start (torch at once, preparing said); the child
+    process makes the cached graph, and the model switches to it, telling on_backend."""
+    path = shutil.copy(small['torch'].path, tmp_path / 'm.safetensors')
+    switched = threading.Event()
+    names = []
+    model = FastMap(str(path), threads=1, backend='onnx', background=True,
+                    on_backend=lambda name: (names.append(name), switched.set()))
+    assert model.backend == 'torch' and model.preparing == 'onnx'
+    layers, observed, goals = gate_inputs(2)
+    before = model.complete_windows(layers, observed, goals)  # serves maps meanwhile
+    assert switched.wait(300), 'background preparation did not finish'
+    assert names == ['onnx'] and model.backend == 'onnx' and model.preparing is None
+    assert any(f.endswith('.onnx') for f in os.listdir(tmp_path))
+    after = model.complete_windows(layers, observed, goals)
+    np.testing.assert_allclose(after[1], before[1], atol=1e-2)
+    # the next start finds the graph cached: no background work
+    again = FastMap(str(path), threads=1, backend='onnx', background=True)
+    assert again.backend == 'onnx' and again.preparing is None
+
+
+def test_background_preparation_can_be_cancelled(small, tmp_path):
+    path = shutil.copy(small['torch'].path, tmp_path / 'm.safetensors')
+    model = FastMap(str(path), threads=1, backend='auto', background=True)
+    assert model.preparing == 'auto'
+    model.cancel_preparation()
+    deadline = time.monotonic() + 60
+    while model.preparing and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert model.preparing is None and model.backend == 'torch'
