@@ -438,7 +438,7 @@ def main(argv=None):
     ap.add_argument('--threads', type=int, default=2, help='node inference threads (default 2)')
     ap.add_argument('--goal', default='chair', help='goal of the node ("" = none)')
     ap.add_argument('--model', default='', help='model .safetensors (default: the shipped one)')
-    ap.add_argument('--backend', default='torch', help='node backend (torch, onnx, onnx-int8, auto)')
+    ap.add_argument('--backend', default='auto', help='node backend (default auto, as the node)')
     ap.add_argument('--configs', nargs='+', default=[], metavar='MODEL:BACKEND',
                     help='several nodes one after the other in this run, e.g. default:torch '
                          'default:auto vitb:torch (vitb: ViT-B with random weights, the bench\'s); '
@@ -458,15 +458,11 @@ def main(argv=None):
     if args.shm_profile:
         os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(SHM_PROFILE)
     configs = [parse_config(c, args) for c in args.configs] or [('', args.model, args.backend)]
-    client = Client(domain)
     runs = []
-    try:
-        for k, (label, model, backend) in enumerate(configs):
-            if label:
-                print(f'== {label}', flush=True)
-            runs.append(run_config(client, args, model, backend, label, first=k * 10))
-    finally:
-        client.close()
+    for k, (label, model, backend) in enumerate(configs):
+        if label:
+            print(f'== {label}', flush=True)
+        runs.append(run_config(domain, args, model, backend, label, first=k * 10))
     for run in runs:
         if run['label']:
             print(f'\n### {run["label"]}\n')
@@ -478,11 +474,13 @@ def main(argv=None):
     return 0
 
 
-def run_config(client, args, model, backend, label, first):
-    """One node (model, backend) through every --size, the stop under load, and its report."""
+def run_config(domain, args, model, backend, label, first):
+    """One node (model, backend) and a client of its own through every --size, the stop under
+    load, and its report (shared memory segments counted once both have closed)."""
     tmp = Path(tempfile.mkdtemp(prefix='fastmap_load_'))
     env = dict(os.environ, ROS_LOG_DIR=str(tmp / 'ros_log'), PYTHONUNBUFFERED='1')
     shm_before = shm_segments()
+    client = Client(domain)
     layers_before = len(client.layers)
     proc, log = start_node(args, env, tmp / 'node.log', model, backend)
     memory = Memory(proc.pid)
@@ -509,6 +507,7 @@ def run_config(client, args, model, backend, label, first):
             proc.kill()
             proc.wait()
         log.close()
+        client.close()
     output = (tmp / 'node.log').read_text()
     model_line = next((line.split(']: ', 1)[-1].split(';')[0] for line in output.splitlines()
                        if '[completer]: model ' in line), 'model ?')

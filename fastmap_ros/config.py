@@ -31,5 +31,9 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def load_config(path: str) -> dict:
+    """A YAML config over DEFAULTS; a top-level `base: other.yaml` (beside it) is read first."""
     with open(path) as f:
-        return _merge(DEFAULTS, yaml.safe_load(f))
+        cfg = yaml.safe_load(f) or {}
+    base = cfg.pop('base', None)
+    under = load_config(os.path.join(os.path.dirname(os.path.abspath(path)), base)) if base else DEFAULTS
+    return _merge(under, cfg)

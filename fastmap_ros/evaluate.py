@@ -1,16 +1,21 @@
 """`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap
-without object-aware masking, nearest-observed fill and observed-only on the same cases."""
+without object-aware masking, nearest-observed fill and observed-only on the same cases; plus a
+reference row that is not a method: the tokenizer's ceiling, the masked patches decoded from the
+ground truth's own tokens (what a transformer that predicts every token right would score)."""
 import argparse
 import json
 import os
 import time
 
 import numpy as np
+import torch
 
 from .baselines import nearest_observed_fill, observed_only
 from .checkpoint import DEFAULT_MODEL, PACKAGE_DIR, read_metadata
 from .data import load_floors, objmask50_cases
 from .inference import DECODE_MODES, FastMap
+from .layers import GRID, NUM_LAYERS, PATCH
+from .tokenizer import patches_to_map
 from .metrics import ObjMaskMetrics
 
 # trained like the default but with random masks only and no goal token (not installed with the wheel)
@@ -26,13 +31,27 @@ def model_predictor(model: FastMap, conditional: bool):
     return run
 
 
-def evaluate(predictor, cases) -> dict:
+def token_ceiling(model: FastMap):
+    """Oracle reference (needs the truth): every patch's true token decoded by the patch table,
+    observed cells pasted back; the goal likelihood is the decoded goal layer."""
+    @torch.no_grad()
+    def run(layers, observed, goal, truth):
+        tokens = model.tokenizer.encode(torch.as_tensor(truth[None].astype(np.float32)))
+        decoded = model.table[tokens].view(1, GRID, GRID, NUM_LAYERS, PATCH, PATCH)
+        probs = np.where(observed[None], layers, patches_to_map(decoded)[0].numpy())
+        return probs.astype(np.float32), probs[goal]
+    return run
+
+
+def evaluate(predictor, cases, oracle: bool = False) -> dict:
+    """oracle: the predictor also takes the case's truth (reference rows only)."""
     metrics = ObjMaskMetrics()
     elapsed = 0.0
     for c in cases:
         layers = c.layers.astype(np.float32)
         t = time.perf_counter()
-        probs, likelihood = predictor(layers, c.observed, c.goal)
+        probs, likelihood = (predictor(layers, c.observed, c.goal, c.truth) if oracle
+                             else predictor(layers, c.observed, c.goal))
         elapsed += time.perf_counter() - t
         metrics.add(c.truth, c.observed, c.goal, probs, likelihood)
     out = metrics.summary()
@@ -86,7 +105,11 @@ def main(argv=None):
         rows['FastMap w/o ObMask']['size'] = _size(ablation)
     rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
     rows['observed-only'] = evaluate(observed_only, cases)
+    rows['(ceiling: true tokens)'] = evaluate(token_ceiling(model), cases, oracle=True)
+    rows['(ceiling: true tokens)']['size'] = 'oracle'
     print(format_table(rows))
+    print('(ceiling: true tokens) is not a method: the masked patches decoded from the ground '
+          "truth's own tokens, the best any transformer on this tokenizer can do (argmax decode).")
     if args.json:
         with open(args.json, 'w') as f:
             json.dump(rows, f, indent=1)

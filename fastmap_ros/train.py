@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from .checkpoint import build_tokenizer, build_transformer, save_model
+from .checkpoint import build_tokenizer, build_transformer, load_model, save_model
 from .config import load_config
 from .data import load_floors, patch_presence, training_windows
 from .layers import LAYER_NAMES, NUM_LAYERS
@@ -181,11 +181,15 @@ def masked_accuracy(model, data, seed=0, ratio=0.5, batch=64):
     return right / max(1, total)
 
 
-def train_transformer(cfg, data, val_data, run_dir, variant):
+def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenizer=None):
+    """init: a transformer to start from (fine-tuning) when the run has no checkpoint yet;
+    tokenizer: saved with the per-checkpoint model files (train.transformer.snapshots)."""
     tc = cfg['train']['transformer']
     p_object, p_uncond = (tc['p_object_mask'], tc['p_unconditional']) if variant == 'objmask' else (0.0, 1.0)
     torch.manual_seed(cfg['train']['seed'])
     model = build_transformer(cfg)
+    if init is not None:
+        model.load_state_dict(init.state_dict())
     decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and 'emb' not in n]
     no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and 'emb' not in n)]
     opt = torch.optim.AdamW([{'params': decay, 'weight_decay': tc['weight_decay']},
@@ -218,6 +222,12 @@ def train_transformer(cfg, data, val_data, run_dir, variant):
             _log(run_dir, {'stage': f'transformer_{variant}', 'step': step, 'loss': loss.item(),
                            'val_masked_acc': acc, 'time': time.time()})
             _save_state(ckpt, step, {'model': model}, opt)
+            if tc.get('snapshots') and tokenizer is not None:
+                # a model file per checkpoint, to pick one on the validation floors afterwards
+                model.eval()
+                save_model(os.path.join(run_dir, f'fastmap_{variant}_step{step}.safetensors'), cfg,
+                           tokenizer, model, {'variant': variant, 'step': step})
+                model.train()
     bar.close()
     model.eval()
     return model
@@ -232,6 +242,9 @@ def main(argv=None):
                     help='objmask: object-aware masking + goal token; random: random masks only, no goal')
     ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer'), default='all')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
+    ap.add_argument('--init', default=None,
+                    help='fine-tune: take the tokenizer and the starting transformer from this model file '
+                         '(its architecture must match the config)')
     ap.add_argument('--output', default=None, help='model file to write (default: RUN_DIR/fastmap_VARIANT.safetensors)')
     args = ap.parse_args(argv)
     if args.threads:
@@ -243,7 +256,16 @@ def main(argv=None):
     val = list(load_floors(args.maps, names=val_names).values())
     t0 = time.time()
     tok_path = os.path.join(args.run_dir, 'tokenizer_state.pt')
-    if args.stage in ('all', 'tokenizer') or not os.path.exists(tok_path):
+    init = None
+    if args.init:
+        if args.stage != 'transformer':
+            raise SystemExit('--init needs --stage transformer (the tokenizer comes from the model file)')
+        init_cfg, tokenizer, init, _ = load_model(args.init)
+        for part in ('tokenizer', 'transformer'):
+            if init_cfg[part] != cfg[part]:
+                raise SystemExit(f'--init {args.init}: its {part} {init_cfg[part]} differs from '
+                                 f'the config\'s {cfg[part]}')
+    elif args.stage in ('all', 'tokenizer') or not os.path.exists(tok_path):
         tokenizer = train_tokenizer(cfg, train, val, args.run_dir)
     else:
         tokenizer = build_tokenizer(cfg)
@@ -255,9 +277,10 @@ def main(argv=None):
     data = build_token_dataset(tokenizer, train, tc['dataset_windows'], cfg['train']['seed'] + 7,
                                os.path.join(args.run_dir, 'tokens_train.npz'))
     val_data = build_token_dataset(tokenizer, val, 1024, 99, os.path.join(args.run_dir, 'tokens_val.npz'))
-    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant)
+    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant, init, tokenizer)
     out = args.output or os.path.join(args.run_dir, f'fastmap_{args.variant}.safetensors')
     info = {'variant': args.variant, 'trained_on': f'{args.maps} minus {val_names}',
+            **({'fine_tuned_from': os.path.basename(args.init)} if args.init else {}),
             'train_seconds_this_invocation': round(time.time() - t0), 'threads': torch.get_num_threads()}
     save_model(out, cfg, tokenizer, model, info)
     print(f'wrote {out}')

@@ -50,3 +50,24 @@ def test_predict_cli_rejects_bad_input(tmp_path):
              observed=np.zeros((1, 10, 10), bool), goal=np.zeros(1, np.int16))
     r = _run(['--input', str(tmp_path / 'bad.npz'), '--output', str(tmp_path / 'y.npz')])
     assert r.returncode != 0 and 'expected (N, 16, 224, 224)' in r.stderr
+
+
+def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
+    """`eval` on a small generated maps file: one table with FastMap, both baselines and the
+    true-token ceiling; observed-only scores 0 on masked cells, and the ceiling row uses the truth."""
+    from fastmap_ros.synthetic_maps import synthetic_house
+    floors = {f'house_{k}': synthetic_house(k, 300, 300)[0].astype(bool) for k in range(2)}
+    np.savez(tmp_path / 'maps.npz', **floors)
+    model = make_tiny_model(tmp_path / 'tiny.safetensors')
+    r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'eval', '--maps', str(tmp_path / 'maps.npz'),
+                        '--floors', 'all', '--cases', '4', '--model', model, '--ablation-model', '',
+                        '--threads', '1', '--json', str(tmp_path / 'rows.json')],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    import json
+    rows = json.load(open(tmp_path / 'rows.json'))
+    assert set(rows) == {'FastMap', 'nearest-observed fill', 'observed-only', '(ceiling: true tokens)'}
+    assert rows['observed-only']['mIoU_masked'] == 0.0
+    assert all(rows[k]['cases'] == 4 for k in rows)
+    for name in rows:
+        assert f'| {name} |' in r.stdout

@@ -2,6 +2,8 @@
 import json
 
 import numpy as np
+import pytest
+import torch
 
 from fastmap_ros.checkpoint import load_model
 from fastmap_ros.synthetic_maps import synthetic_house
@@ -19,7 +21,7 @@ train:
 """
 
 
-def test_train_writes_a_loadable_model_and_resumes(tmp_path):
+def _write_floors(tmp_path):
     floors = {}
     for i in range(4):
         layers, _ = synthetic_house(i, 260, 240)
@@ -28,6 +30,10 @@ def test_train_writes_a_loadable_model_and_resumes(tmp_path):
         floors[f'house_{i}'] = floor
     np.savez(tmp_path / 'maps.npz', **floors)
     (tmp_path / 'tiny.yaml').write_text(TINY_CONFIG)
+
+
+def test_train_writes_a_loadable_model_and_resumes(tmp_path):
+    _write_floors(tmp_path)
     args = ['--config', str(tmp_path / 'tiny.yaml'), '--maps', str(tmp_path / 'maps.npz'),
             '--run-dir', str(tmp_path / 'run'), '--threads', '1']
     train_main(args)
@@ -42,3 +48,26 @@ def test_train_writes_a_loadable_model_and_resumes(tmp_path):
     log2 = [json.loads(line) for line in open(tmp_path / 'run' / 'train_log.jsonl')]
     assert [r['stage'] for r in log2[len(log):]] == ['transformer_random', 'transformer_random']
     assert load_model(str(tmp_path / 'run' / 'fastmap_random.safetensors'))[3]['variant'] == 'random'
+
+
+def test_fine_tune_from_a_model_file_keeps_its_tokenizer_and_snapshots(tmp_path):
+    """--init: the tokenizer is the model file's, the transformer starts from its weights and is
+    trained further; a `base:` config adds snapshots (one model file per checkpoint)."""
+    _write_floors(tmp_path)
+    common = ['--maps', str(tmp_path / 'maps.npz'), '--threads', '1']
+    train_main(['--config', str(tmp_path / 'tiny.yaml'), '--run-dir', str(tmp_path / 'run')] + common)
+    start = tmp_path / 'run' / 'fastmap_objmask.safetensors'
+    (tmp_path / 'tune.yaml').write_text('base: tiny.yaml\ntrain:\n  transformer: {steps: 4, snapshots: true}\n')
+    train_main(['--config', str(tmp_path / 'tune.yaml'), '--run-dir', str(tmp_path / 'tune'),
+                '--stage', 'transformer', '--init', str(start)] + common)
+    _, tok0, tr0, _ = load_model(str(start))
+    _, tok1, tr1, info = load_model(str(tmp_path / 'tune' / 'fastmap_objmask.safetensors'))
+    assert info['fine_tuned_from'] == 'fastmap_objmask.safetensors'
+    assert all(torch.equal(a, b) for a, b in zip(tok0.state_dict().values(), tok1.state_dict().values()))
+    assert not all(torch.equal(a, b) for a, b in zip(tr0.state_dict().values(), tr1.state_dict().values()))
+    for step in (2, 4):
+        assert load_model(str(tmp_path / 'tune' / f'fastmap_objmask_step{step}.safetensors'))[3]['step'] == step
+    (tmp_path / 'other.yaml').write_text('base: tiny.yaml\ntransformer: {dim: 64}\n')
+    with pytest.raises(SystemExit, match='transformer'):
+        train_main(['--config', str(tmp_path / 'other.yaml'), '--run-dir', str(tmp_path / 'x'),
+                    '--stage', 'transformer', '--init', str(start)] + common)
