@@ -38,7 +38,7 @@ from .bag_io import (BagError, describe_error, deserialize, empty_grid, FILE_SUF
 from .checkpoint import ModelFileError
 from .goals import GoalError, parse_goal
 from .inference import FastMap
-from .pipeline import (COMPLETED_MAP, DEFAULT_MAX_CELLS, GOAL_LIKELIHOOD, layer_topics,
+from .pipeline import (COMPLETED_MAP, DEFAULT_MAX_CELLS, GOAL_LIKELIHOOD, layer_topics, LayerSets,
                        MapCompleter)
 
 PROG = 'python -m fastmap_ros bag'
@@ -235,36 +235,6 @@ class GoalTimeline:
         return self.goals[index - 1] if index else self.initial
 
 
-class LayerSets:
-    """Layer grids gathered into complete sets by header stamp, as the node gathers them: a set
-    is complete once every layer arrived; older unfinished sets are then given up."""
-
-    def __init__(self, num_layers: int):
-        self.num_layers = num_layers
-        self.partial = {}  # stamp -> {layer index: msg}
-        self.incomplete = 0
-
-    def add(self, index: int, msg):
-        """-> the set's messages in layer order once complete, else None."""
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        parts = self.partial.setdefault(stamp, {})
-        parts[index] = msg
-        if len(parts) < self.num_layers:
-            while len(self.partial) > MAX_PARTIAL_SETS:
-                del self.partial[min(self.partial)]
-                self.incomplete += 1
-            return None
-        del self.partial[stamp]
-        for old in [s for s in self.partial if s < stamp]:
-            del self.partial[old]
-            self.incomplete += 1
-        return [parts[i] for i in range(self.num_layers)]
-
-    def finish(self):
-        self.incomplete += len(self.partial)
-        self.partial.clear()
-
-
 @dataclass
 class MapJob:
     log_time: int
@@ -380,7 +350,7 @@ def complete_bag(args, model=None, log=None) -> dict:
             log(f'note: backend {model.backend} depends on the batch; maps run one at a time '
                 'so that results equal the node\'s')
         counts = [sum(c.msgcount for c in conns if c.topic == t) for t in topics]
-        sets = LayerSets(len(layer_names))
+        sets = LayerSets(len(layer_names), MAX_PARTIAL_SETS)
         with OutputBag(out_path, storage, args.force) as out, \
                 BatchCompleter(completer, args.batch) as batcher, \
                 tqdm(total=min(counts), unit='map', desc='completing', file=sys.stderr,

@@ -39,7 +39,7 @@ from msg_adapters import MapFormatError
 from .backends import BACKENDS
 from .goals import format_goal, GoalError, parse_goal
 from .pipeline import (COMPLETED_MAP, DEFAULT_MAX_CELLS, layer_topic_name, layer_topics,
-                       layers_description, MapCompleter, MAX_OVERLAP, MAX_SMOOTHING)
+                       LayerSets, layers_description, MapCompleter, MAX_OVERLAP, MAX_SMOOTHING)
 
 INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = {'volatile': DurabilityPolicy.VOLATILE,
@@ -155,7 +155,7 @@ class CompleterNode(Node):
         self._last_job = None
         self._waiters = []
         self._stop = False
-        self._partial = {}  # stamp -> {layer index: msg}
+        self._layer_sets = LayerSets(len(self.layer_names), MAX_PARTIAL_SETS)
         self._stats = {'maps_completed': 0, 'maps_dropped': 0, 'layer_sets_incomplete': 0,
                        'bad_inputs': 0, 'errors': 0}
         self._level, self._message = DiagnosticStatus.OK, 'waiting for a map'
@@ -320,18 +320,11 @@ class CompleterNode(Node):
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         n = len(self.layer_names)
         with self._lock:
-            parts = self._partial.setdefault(stamp, {})
-            parts[index] = msg
-            complete = len(parts) == n
-            if complete:
-                del self._partial[stamp]
-                stale = [s for s in self._partial if s < stamp]  # older sets will never be used
-            else:  # too many sets waiting: drop the oldest
-                stale = sorted(self._partial)[:max(0, len(self._partial) - MAX_PARTIAL_SETS)]
-            dropped = [(s, len(self._partial.pop(s))) for s in stale]
+            complete = self._layer_sets.add(index, msg)
+            dropped = self._layer_sets.dropped
             self._stats['layer_sets_incomplete'] += len(dropped)
         if complete:
-            self._submit(_Job('layers', [parts[i] for i in range(n)], stamp, time.monotonic()))
+            self._submit(_Job('layers', complete, stamp, time.monotonic()))
         elif dropped:  # a publisher that stamps the layer grids of one map alike never gets here
             old, have = dropped[-1]
             problem = (f'layer grids with different stamps: dropped an incomplete layer set '

@@ -234,3 +234,23 @@ def test_synthetic_maps_are_deterministic_and_grow():
     for h, w, r in [(1, 1, 0.05), (9, 300, 0.05), (451, 317, 0.07)]:
         layers, labels, masks = explore_sequence(3, h, w, r, steps=3)
         assert layers.shape == (16, h, w) and labels.shape == (h, w) and masks[0].shape == (h, w)
+
+
+def test_layer_sets_complete_by_stamp_and_give_up_stale_ones():
+    from types import SimpleNamespace
+    from fastmap_ros.pipeline import LayerSets
+
+    def grid(sec, index):
+        return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=0)),
+                               index=index)
+    sets = LayerSets(3, max_partial=2)
+    assert sets.add(0, grid(1, 0)) is None and sets.add(1, grid(1, 1)) is None
+    assert sets.add(0, grid(2, 0)) is None and sets.dropped == []
+    done = sets.add(2, grid(2, 2)) or sets.add(1, grid(2, 1))
+    assert [m.index for m in done] == [0, 1, 2] and done[0].header.stamp.sec == 2
+    assert sets.dropped == [((1, 0), 2)] and sets.incomplete == 1  # stamp 1 can never be used now
+    for sec in (3, 4, 5):  # more than max_partial waiting: the oldest goes
+        sets.add(0, grid(sec, 0))
+    assert sets.dropped == [((3, 0), 1)] and sorted(sets.partial) == [(4, 0), (5, 0)]
+    sets.finish()
+    assert sets.incomplete == 4 and not sets.partial
