@@ -114,8 +114,8 @@ def main(argv=None):
         print(f'bag {bag.name if args.bag else "generated"}: {n} maps of '
               f'{maps[0][0].info.width} x {maps[0][0].info.height}; model {model.name}, '
               f'backend {model.backend}, {args.threads} thread(s); best of {args.repeat}')
-        rows = [('reference (MapCompleter, 1 map/call)', bench_reference(completer, maps,
-                                                                       args.repeat))]
+        rows = [('reference (MapCompleter, 1 map/call)',
+                 bench_reference(completer, maps, args.repeat))]
         if not args.no_node:
             try:
                 seconds, played = bench_node(model, bag, args.threads)

@@ -63,7 +63,6 @@ DRAIN_S = 20.0  # after the last publish, for the newest map to come back
 STOP_S = 30.0  # SIGINT to exit before the node is killed
 POOL_SEEDS = 3  # houses per size; each explored in POOL_STEPS growing maps
 POOL_STEPS = 5
-TR = []
 STAGES = ('adapters_ms', 'model_ms', 'post_ms')
 STOP_STAMP = 1_000_000_000  # stamps (sec) of the maps sent while stopping; size k uses (k+1) M
 
@@ -225,7 +224,6 @@ def run_size(client, size, args, first_sec):
             time.sleep(delay)
         stamp = (first_sec + 1 + k, 0)
         sent[stamp] = client.publish(pool[(k + 1) % len(pool)], stamp)
-        TR.append((stamp[0], sent[stamp]))
     publish_s = time.monotonic() - t0
     last = stamp
     newest = client.wait(lambda: last in client.received, DRAIN_S)
@@ -241,7 +239,6 @@ def run_size(client, size, args, first_sec):
         last_completed = client.last_stamp
         diags = [v for _, v in client.diag[diag_start:]]
     latencies = [1e3 * (received[s] - sent[s]) for s in received]
-    import json; json.dump({'sent': TR, 'recv': [(s[0], t) for s, t in received.items()]}, open('/tmp/bench_trace.json', 'w'))
     completed_node = int(end.get('maps_completed', 0)) - int(base.get('maps_completed', 0))
     dropped_node = int(end.get('maps_dropped', 0)) - int(base.get('maps_dropped', 0))
     # per-map stage times: the status the worker publishes after each completion

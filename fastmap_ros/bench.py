@@ -200,7 +200,8 @@ def main(argv=None):
     package = os.path.dirname(os.path.abspath(__file__))
     models = [('default', args.model or os.path.join(package, 'models', 'fastmap_default.safetensors'), None)]
     if not args.skip_vitb:
-        models.append(('ViT-B (random)', os.path.join(user_cache_dir(), 'bench', 'fastmap_vitb_random_seed0.safetensors'),
+        models.append(('ViT-B (random)',
+                       os.path.join(user_cache_dir(), 'bench', 'fastmap_vitb_random_seed0.safetensors'),
                        os.path.join(os.path.dirname(package), 'params', 'fastmap_vitb.yaml')))
     rows, gates = [], {}
     for label, path, config in models:
@@ -208,7 +209,8 @@ def main(argv=None):
         prep = spawn({'task': 'prepare', 'model': path, 'config': config, 'threads': args.threads})
         if 'error' in prep:
             print(f'[bench] {label}: prepare failed: {prep["error"]}', file=sys.stderr)
-        label = f'{label} {prep.get("name", "")} {prep.get("params", 0) / 1e6:.1f}M'.strip() if 'name' in prep else label
+        if 'name' in prep:
+            label = f'{label} {prep["name"]} {prep.get("params", 0) / 1e6:.1f}M'.strip()
         gates[label] = prep.get('gate', {})
         for backend in chosen:
             print(f'[bench] {label}: {backend} ...', file=sys.stderr, flush=True)

@@ -3,7 +3,6 @@ JSON metadata. Nothing is loaded with pickle."""
 import json
 import os
 
-import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 

@@ -522,5 +522,6 @@ def main(args=None):
         os._exit(0)
     return 0
 
+
 if __name__ == '__main__':
     sys.exit(main())

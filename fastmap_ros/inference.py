@@ -9,9 +9,8 @@ import torch
 from .backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
                        select_backend)
 from .checkpoint import DEFAULT_MODEL, load_model
-from .data import patch_mask_to_cells
-from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH, WINDOW
-from .tokenizer import map_to_patches, patches_to_map
+from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
+from .tokenizer import patches_to_map
 
 DECODE_MODES = ('expected', 'argmax')
 

@@ -109,7 +109,8 @@ def train_tokenizer(cfg, train_floors, val_floors, run_dir):
         opt.step()
         step += 1
         bar.update(1)
-        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(bits_to_index(features))), bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
+        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(bits_to_index(features))),
+                        bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
         if step % cfg['train']['checkpoint_every'] == 0 or step == total:
             model.eval()
             ious = patch_iou(model, val)
