@@ -9,5 +9,5 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def test_flake8_is_clean():
     r = subprocess.run([sys.executable, '-m', 'flake8', 'fastmap_ros', 'msg_adapters', 'test',
-                        'benchmarks', 'bags', 'setup.py'], cwd=ROOT, capture_output=True, text=True)
+                        'benchmarks', 'bags', 'scripts', 'setup.py'], cwd=ROOT, capture_output=True, text=True)
     assert r.returncode == 0, f'flake8 found problems:\n{r.stdout}{r.stderr}'

@@ -1,0 +1,57 @@
+#!/usr/bin/env python3
+"""Compare model files (e.g. the per-checkpoint snapshots of a fine-tuning run) on objmask50
+tuning cases of the held-out floors: seed 1 by default, not the seed-0 cases the README reports.
+
+    .venv/bin/python scripts/pick_checkpoint.py runs/finetune/fastmap_objmask_step*.safetensors \
+        --reference fastmap_ros/models/fastmap_default.safetensors --cases 200
+
+Prints one row per model and names the pick: the highest mIoU_masked among the models whose sSR
+and GL@1m are not below the reference's on the same cases (the reference itself if none is).
+"""
+import argparse
+import json
+import os
+import re
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from fastmap_ros.checkpoint import read_metadata  # noqa: E402
+from fastmap_ros.data import load_floors, objmask50_cases  # noqa: E402
+from fastmap_ros.evaluate import evaluate, model_predictor  # noqa: E402
+from fastmap_ros.inference import FastMap  # noqa: E402
+
+KEYS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
+
+
+def _step(path):
+    m = re.search(r'step(\d+)', os.path.basename(path))
+    return int(m.group(1)) if m else -1
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('models', nargs='+')
+    ap.add_argument('--reference', required=True)
+    ap.add_argument('--maps', default=os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz'))
+    ap.add_argument('--cases', type=int, default=200)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--threads', type=int, default=2)
+    args = ap.parse_args(argv)
+    val = json.loads(read_metadata(args.reference)['config'])['train']['val_floors']
+    cases = objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
+    print(f'{len(cases)} tuning cases from {val} (seed {args.seed})')
+    rows = {}
+    for path in [args.reference] + sorted(args.models, key=_step):
+        r = evaluate(model_predictor(FastMap(path, threads=args.threads), True), cases)
+        rows[path] = r
+        print(f'| {os.path.basename(path)} | ' + ' | '.join(f'{r[k]:.2f}' for k in KEYS) + ' |', flush=True)
+    ref = rows[args.reference]
+    ok = [p for p in args.models if rows[p]['sSR'] >= ref['sSR'] and rows[p]['GL@1m'] >= ref['GL@1m']]
+    pick = max(ok, key=lambda p: rows[p]['mIoU_masked']) if ok else args.reference
+    print(f'columns: {", ".join(KEYS)}\npick: {pick}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
