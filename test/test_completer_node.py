@@ -426,12 +426,13 @@ def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
 
 def test_stop_during_a_long_completion_is_prompt(tmp_path):
     """A signal that arrives while a large map is being completed (here 1400 x 1400 cells, three
-    goals, one thread: many seconds of work) stops the node within STOP_S, without a traceback; the
-    running completion is abandoned and said so in the log."""
+    goals, one thread: many seconds of work) stops the node within STOP_S, without a traceback and
+    without shared memory segments left; the running completion is abandoned and said so in the log."""
     domain = int(os.environ['ROS_DOMAIN_ID']) + 101
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
     cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args', '-p', 'threads:=1',
            '-p', 'goal:=chair, bed, toilet']
+    shm_before = shm_segments()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
@@ -474,4 +475,33 @@ def test_stop_during_a_long_completion_is_prompt(tmp_path):
             proc.kill()
         executor.shutdown(timeout_sec=2.0)
         client.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert shm_segments() <= shm_before  # neither the node nor this client left segments behind
+
+
+def test_node_starts_on_torch_and_switches_to_a_backend_prepared_in_the_background(tmp_path, capfd):
+    """backend:=onnx with no cached export: the node is up at once on torch (saying it prepares
+    onnx), and switches once the child process has made the graph; diagnostics name the backend."""
+    from model_fixtures import make_tiny_model
+    path = make_tiny_model(tmp_path / 'tiny.safetensors')
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        node = CompleterNode('completer_bg', context=context, parameter_overrides=[
+            Parameter('model_path', value=path), Parameter('backend', value='onnx'),
+            Parameter('threads', value=1), Parameter('output_prefix', value='/fastmap_bg')])
+        try:
+            assert node.completer.model.backend == 'torch'
+            assert node.diagnostics_values()['backend'] == 'torch'
+            deadline = time.monotonic() + 300
+            while node.completer.model.backend != 'onnx' and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert node.diagnostics_values()['backend'] == 'onnx'
+            time.sleep(0.2)
+            err = capfd.readouterr().err
+            assert 'backend=torch (preparing onnx in the background)' in err
+            assert 'backend=onnx from now on' in err
+        finally:
+            node.destroy_node()
+    finally:
         rclpy.try_shutdown(context=context)
