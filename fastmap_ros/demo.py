@@ -255,6 +255,8 @@ def main(argv=None):
     ap.add_argument('--goal', default=None, help='goal to use instead of the bag\'s goal messages')
     ap.add_argument('--model', default='', help='model .safetensors (default: the shipped one)')
     ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--backend', default='torch',
+                    help='node backend (default torch: a short demo does not wait for an ONNX export)')
     ap.add_argument('--domain-id', type=int, default=None,
                     help='ROS_DOMAIN_ID for the demo (default: 100 + pid %% 100)')
     args = ap.parse_args(argv)
@@ -283,6 +285,7 @@ def main(argv=None):
     nodes, executor, thread = [], None, None
     try:
         params = [Parameter('threads', value=args.threads), Parameter('model_path', value=args.model),
+                  Parameter('backend', value=args.backend),
                   Parameter('input_format', value='layers' if layers else 'labels')]
         if args.goal is not None:
             params.append(Parameter('goal', value=args.goal))
