@@ -28,6 +28,17 @@ def resample_index(n_out: int, res_out: float, res_in: float, n_in: int) -> np.n
     return np.clip(idx, 0, n_in - 1)
 
 
+def resample_pair(stack: np.ndarray, plane: np.ndarray, shape: tuple, res_out: float, res_in: float):
+    """A (C, H, W) and an (H, W) array of one grid, nearest-neighbour onto `shape` (h, w) cells of
+    res_out metres; the arrays themselves when the shape does not change."""
+    (h, w), (H, W) = shape, plane.shape
+    if (h, w) == (H, W):
+        return stack, plane
+    ry = resample_index(h, res_out, res_in, H)
+    rx = resample_index(w, res_out, res_in, W)
+    return stack[:, ry][:, :, rx], plane[ry][:, rx]
+
+
 def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resolution: float,
                  goals=(), conditional: bool = True, overlap: float = 0.25, max_batch: int = 32):
     """layers (16, H, W) in [0, 1], observed (H, W) bool, resolution in metres per cell, goals: layer
@@ -38,12 +49,7 @@ def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resol
     h5 = max(1, int(round(H * scale)))
     w5 = max(1, int(round(W * scale)))
     native = (h5, w5) == (H, W)  # a 5 cm map (or one that rounds to its own size): no resampling
-    if native:
-        lay5, obs5 = layers, observed
-    else:
-        ry = resample_index(h5, RESOLUTION_M, resolution, H)
-        rx = resample_index(w5, RESOLUTION_M, resolution, W)
-        lay5, obs5 = layers[:, ry][:, :, rx], observed[ry][:, rx]
+    lay5, obs5 = resample_pair(layers, observed, (h5, w5), RESOLUTION_M, resolution)
     Hp, Wp = max(h5, WINDOW), max(w5, WINDOW)
     if (Hp, Wp) == (h5, w5):
         lay_p, obs_p = lay5, obs5
@@ -88,12 +94,7 @@ def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resol
         # complete_windows pasted the observed cells back already, on this very grid
         return np.ascontiguousarray(probs5), np.ascontiguousarray(gl5)
     # back to the input geometry, then the input's own observed cells exactly as given
-    if native:
-        probs, gl = probs5, gl5
-    else:
-        by = resample_index(H, resolution, RESOLUTION_M, h5)
-        bx = resample_index(W, resolution, RESOLUTION_M, w5)
-        probs, gl = probs5[:, by][:, :, bx], gl5[by][:, bx]
+    probs, gl = resample_pair(probs5, gl5, (H, W), resolution, RESOLUTION_M)
     probs = np.where(observed[None], layers, probs).astype(np.float32)
     if goal_list != [-1]:
         gl = np.where(observed, layers[goal_list].max(0), gl)
