@@ -474,8 +474,10 @@ def test_stop_during_a_long_completion_is_prompt(tmp_path):
         if proc.poll() is None:
             proc.kill()
         executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=5.0)
         client.destroy_node()
         rclpy.try_shutdown(context=context)
+        context.destroy()  # this client's participant and its segments go now, not at collection
     assert shm_segments() <= shm_before  # neither the node nor this client left segments behind
 
 
