@@ -189,11 +189,17 @@ def _write_json(path: str, data: dict):
         log.warning('fastmap: could not cache the backend decision in %s: %s', path, e)
 
 
+def _cached_decision(paths: dict, sha: str, threads: int):
+    """-> (the decision file's data, auto's cached entry for this checkpoint and key, or None)."""
+    cached = _read_json(paths['decision'])
+    entry = cached.get('decisions', {}).get(_decision_key(threads)) if cached.get('sha256') == sha else None
+    return cached, entry
+
+
 def decide_auto(model, threads: int, paths: dict, sha: str):
     """-> (name, runner) of auto's choice, from the cached decision or measured now."""
     key = _decision_key(threads)
-    cached = _read_json(paths['decision'])
-    entry = cached.get('decisions', {}).get(key) if cached.get('sha256') == sha else None
+    cached, entry = _cached_decision(paths, sha, threads)
     if entry:
         name = entry['backend']
         log.info('fastmap: auto backend %s (cached decision in %s)', name, paths['decision'])
@@ -232,8 +238,7 @@ def is_prepared(model_path: str, backend: str, threads: int) -> bool:
         paths = cache_paths(model_path, sha)
         if backend in ORT_BACKENDS:
             return os.path.isfile(paths[backend])
-        cached = _read_json(paths['decision'])
-        entry = cached.get('decisions', {}).get(_decision_key(threads)) if cached.get('sha256') == sha else None
+        _, entry = _cached_decision(paths, sha, threads)
         return bool(entry) and (entry['backend'] == 'torch' or os.path.isfile(paths[entry['backend']]))
     except Exception:  # noqa: BLE001 - anything odd: not prepared
         return False

@@ -19,7 +19,7 @@ from msg_adapters import (DataLengthError, EMPTY, fill_grid, GeometryError, grid
 from .goals import GoalError
 from .inference import FastMap
 from .layers import RESOLUTION_M
-from .tiling import complete_map
+from .tiling import complete_map, model_grid_shape
 
 # about 1 kB of working memory per cell was measured on 896 x 896 maps: 2 M cells stay near 2 GB
 DEFAULT_MAX_CELLS = 2_000_000
@@ -195,10 +195,9 @@ class MapCompleter:
         if info.num_cells > self.max_cells:
             raise GeometryError(f'invalid map geometry: {info.width} x {info.height} = '
                                 f'{info.num_cells} cells exceeds max_cells={self.max_cells}')
-        # the model works on 5 cm cells: a coarse map grows when resampled (as in
-        # tiling.complete_map), and that grid is what takes the memory
-        scale = info.resolution / RESOLUTION_M
-        h5, w5 = (max(1, int(round(n * scale))) for n in info.shape)
+        # the model works on 5 cm cells: a coarse map grows when resampled, and that grid is what
+        # takes the memory
+        h5, w5 = model_grid_shape(info.shape, info.resolution)
         if h5 * w5 > self.max_cells:
             raise GeometryError(
                 f'invalid map geometry: {info.width} x {info.height} cells at {info.resolution:g} m '

@@ -28,6 +28,12 @@ def resample_index(n_out: int, res_out: float, res_in: float, n_in: int) -> np.n
     return np.clip(idx, 0, n_in - 1)
 
 
+def model_grid_shape(shape: tuple, resolution: float) -> tuple:
+    """(h, w) of a map of `shape` cells at `resolution` m once resampled to the model's 5 cm cells."""
+    scale = resolution / RESOLUTION_M
+    return tuple(max(1, int(round(n * scale))) for n in shape)
+
+
 def resample_pair(stack: np.ndarray, plane: np.ndarray, shape: tuple, res_out: float, res_in: float):
     """A (C, H, W) and an (H, W) array of one grid, nearest-neighbour onto `shape` (h, w) cells of
     res_out metres; the arrays themselves when the shape does not change."""
@@ -45,9 +51,7 @@ def complete_map(model: FastMap, layers: np.ndarray, observed: np.ndarray, resol
     indices (empty: unconditional). Returns (probs (16, H, W) float32, goal_likelihood (H, W) float32)."""
     C, H, W = layers.shape
     layers = np.asarray(layers, np.float32)
-    scale = resolution / RESOLUTION_M
-    h5 = max(1, int(round(H * scale)))
-    w5 = max(1, int(round(W * scale)))
+    h5, w5 = model_grid_shape((H, W), resolution)
     native = (h5, w5) == (H, W)  # a 5 cm map (or one that rounds to its own size): no resampling
     lay5, obs5 = resample_pair(layers, observed, (h5, w5), RESOLUTION_M, resolution)
     Hp, Wp = max(h5, WINDOW), max(w5, WINDOW)
