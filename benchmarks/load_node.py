@@ -24,8 +24,9 @@ a different map each time) on /fastmap/semantic_map at --rate Hz for --duration 
   count, node idle): tokenizer encode (FastMap.tokens_in), transformer (FastMap.token_probs), and
   the decode (the rest of FastMap.complete_windows: patch table lookup, likelihood, paste-back).
 
-With --configs, one node per MODEL:BACKEND (default = the shipped model, vitb = ViT-B with random
-weights as in `python -m fastmap_ros bench`, or a path) runs after the other in this one run, and a
+With --configs, one node per MODEL:BACKEND (default = the shipped model, default-patch = the same
+with context_decoder:=false, vitb = ViT-B with random weights as in `python -m fastmap_ros bench`,
+or a path) runs after the other in this one run, and a
 last table gives each one's end-to-end latency as a speed-up against the vitb config.
 
 Issue 5 (end to end vs ViT-B): --configs default:torch default:auto vitb:torch --rate 2 --duration 20
@@ -193,9 +194,11 @@ class Client:
         self.thread.join(timeout=5.0)
 
 
-def start_node(args, env, log_path, model='', backend='torch'):
+def start_node(args, env, log_path, model='', backend='torch', params=()):
     cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args',
            '-p', f'threads:={args.threads}', '-p', f'backend:={backend}']
+    for param in params:
+        cmd += ['-p', param]
     if args.goal:
         cmd += ['-p', f'goal:={args.goal}']
     if model:
@@ -348,12 +351,14 @@ def vitb_model(threads) -> str:
 
 
 def parse_config(text, args):
-    """'MODEL:BACKEND' (MODEL: default, vitb or a path) -> (label, model path or '', backend)."""
+    """'MODEL:BACKEND' (MODEL: default, default-patch, vitb or a path) -> (label, model path or '',
+    backend, node parameters). default-patch: the shipped model with context_decoder:=false."""
     model, _, backend = text.rpartition(':') if ':' in text else (text, '', 'torch')
     if backend not in ('auto', 'torch', 'onnx', 'onnx-int8'):
         raise SystemExit(f'--configs {text!r}: unknown backend {backend!r}')
-    path = {'default': args.model, 'vitb': None}.get(model, model)
-    return text, (vitb_model(args.threads) if path is None else path), backend
+    path = {'default': args.model, 'default-patch': args.model, 'vitb': None}.get(model, model)
+    params = ['context_decoder:=false'] if model == 'default-patch' else []
+    return text, (vitb_model(args.threads) if path is None else path), backend, params
 
 
 def ratio_table(runs) -> str:
@@ -454,12 +459,12 @@ def main(argv=None):
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if args.shm_profile:
         os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(SHM_PROFILE)
-    configs = [parse_config(c, args) for c in args.configs] or [('', args.model, args.backend)]
+    configs = [parse_config(c, args) for c in args.configs] or [('', args.model, args.backend, [])]
     runs = []
-    for k, (label, model, backend) in enumerate(configs):
+    for k, (label, model, backend, params) in enumerate(configs):
         if label:
             print(f'== {label}', flush=True)
-        runs.append(run_config(domain, args, model, backend, label, first=k * 10))
+        runs.append(run_config(domain, args, model, backend, label, first=k * 10, params=params))
     for run in runs:
         if run['label']:
             print(f'\n### {run["label"]}\n')
@@ -471,7 +476,7 @@ def main(argv=None):
     return 0
 
 
-def run_config(domain, args, model, backend, label, first):
+def run_config(domain, args, model, backend, label, first, params=()):
     """One node (model, backend) and a client of its own through every --size, the stop under
     load, and its report (shared memory segments counted once both have closed)."""
     tmp = Path(tempfile.mkdtemp(prefix='fastmap_load_'))
@@ -479,7 +484,7 @@ def run_config(domain, args, model, backend, label, first):
     shm_before = shm_segments()
     client = Client(domain)
     layers_before = len(client.layers)
-    proc, log = start_node(args, env, tmp / 'node.log', model, backend)
+    proc, log = start_node(args, env, tmp / 'node.log', model, backend, params)
     memory = Memory(proc.pid)
     results, stop_s, stages = [], None, None
     try:

@@ -1,5 +1,6 @@
-"""Model files: one safetensors file with tokenizer.* and transformer.* tensors and the config as
-JSON metadata. Nothing is loaded with pickle."""
+"""Model files: one safetensors file with tokenizer.* and transformer.* tensors (and context.* when
+the model has a context decoder, config key `context_decoder`) and the config as JSON metadata.
+Nothing is loaded with pickle."""
 import json
 import os
 
@@ -7,6 +8,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from .config import DEFAULTS, _merge
+from .context_decoder import ContextDecoder
 from .tokenizer import BitVAE
 from .transformer import MaskTransformer
 
@@ -26,9 +28,16 @@ def build_transformer(cfg: dict) -> MaskTransformer:
     return MaskTransformer(num_bits=cfg['tokenizer']['num_bits'], **cfg['transformer'])
 
 
-def save_model(path: str, cfg: dict, tokenizer: BitVAE, transformer: MaskTransformer, info: dict = None):
-    tensors = {f'tokenizer.{k}': v.detach().contiguous() for k, v in tokenizer.state_dict().items()}
-    tensors.update({f'transformer.{k}': v.detach().contiguous() for k, v in transformer.state_dict().items()})
+def save_model(path: str, cfg: dict, tokenizer: BitVAE, transformer: MaskTransformer, info: dict = None,
+               context: ContextDecoder = None):
+    """context: the context decoder, saved when given (cfg must then hold `context_decoder`)."""
+    parts = {'tokenizer': tokenizer, 'transformer': transformer}
+    if context is not None:
+        if 'context_decoder' not in cfg:
+            raise ValueError('a context decoder needs cfg["context_decoder"]')
+        parts['context'] = context
+    tensors = {f'{name}.{k}': v.detach().contiguous()
+               for name, module in parts.items() for k, v in module.state_dict().items()}
     meta = {'config': json.dumps(cfg), 'info': json.dumps(info or {}), 'format': 'fastmap/1'}
     tmp = path + '.tmp'
     save_file(tensors, tmp, metadata=meta)
@@ -39,6 +48,27 @@ def read_metadata(path: str) -> dict:
     from safetensors import safe_open
     with safe_open(path, framework='pt') as f:
         return f.metadata() or {}
+
+
+def _load_state(module, state: dict, path: str, part: str):
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise ModelFileError(f'model file {path} does not match its config ({part}): {first}') from None
+    module.eval()
+
+
+def load_context_decoder(path: str, cfg: dict):
+    """The model file's context decoder (eval mode), or None where its config has none."""
+    if 'context_decoder' not in cfg:
+        return None
+    from safetensors import safe_open
+    module = ContextDecoder(**cfg['context_decoder'])
+    with safe_open(path, framework='pt') as f:
+        state = {k[len('context.'):]: f.get_tensor(k) for k in f.keys() if k.startswith('context.')}
+    _load_state(module, state, path, 'context')
+    return module
 
 
 def load_model(path: str = None):
@@ -57,10 +87,5 @@ def load_model(path: str = None):
     tokenizer, transformer = build_tokenizer(cfg), build_transformer(cfg)
     for prefix, module in (('tokenizer.', tokenizer), ('transformer.', transformer)):
         state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
-        try:
-            module.load_state_dict(state, strict=True)
-        except RuntimeError as e:
-            first = str(e).splitlines()[0]
-            raise ModelFileError(f'model file {path} does not match its config ({prefix[:-1]}): {first}') from None
-        module.eval()
+        _load_state(module, state, path, prefix[:-1])
     return cfg, tokenizer, transformer, json.loads(meta.get('info', '{}'))

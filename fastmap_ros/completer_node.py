@@ -140,6 +140,7 @@ class CompleterNode(Node):
             publish_layers=p['publish_layers'], max_cells=p['max_cells'], background=True,
             on_backend=self._on_backend)
         model = self.completer.model
+        model.use_context = p['context_decoder']
         names = self.declare_parameter(
             'layer_names', list(model.layer_names),
             _describe('Layer names, in layer order (default: the model\'s); they name the layer '
@@ -210,7 +211,8 @@ class CompleterNode(Node):
                      if model.preparing else '')
         self.get_logger().info(
             f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
-            f'backend={model.backend}{preparing}, threads={p["threads"]}; input {self.input_format} on {inputs_text} '
+            f'backend={model.backend}{preparing}, decoder={self._decoder_name()}, threads={p["threads"]}; '
+            f'input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self._goal_topic} '
             f'(now {format_goal(self._goals, self.layer_names) or "none"}); '
             f'output {outputs}; service {self._out("complete")}')
@@ -251,6 +253,10 @@ class CompleterNode(Node):
             ('output_prefix', '/fastmap', _describe('Prefix of the output topics and the service.')),
             ('input_durability', 'volatile', _describe(
                 'Input QoS durability: volatile or transient_local (latched map publishers).')),
+            ('context_decoder', True, _describe(
+                'Decode masked cells with the model\'s context decoder (it also sees the observed '
+                'cells around each patch; more accurate, slower); false: the tokenizer\'s patch '
+                'decoder only, as in the paper. No effect with a model that has none.', read_only=False)),
             ('publish_layers', False, _describe('Also publish completed_map/<layer> percent grids.')),
             ('window_overlap', 0.25, _describe('Share of overlap between 224 x 224 model windows.',
                                                float_range=(0.0, MAX_OVERLAP), read_only=False)),
@@ -289,6 +295,8 @@ class CompleterNode(Node):
                     self.completer.overlap = param.value
                 elif param.name == 'likelihood_smoothing':
                     self.completer.smoothing = param.value
+                elif param.name == 'context_decoder':
+                    self.completer.model.use_context = bool(param.value)
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
@@ -448,6 +456,9 @@ class CompleterNode(Node):
         self.publish_diagnostics()
 
     # --- diagnostics --------------------------------------------------------------------------------
+    def _decoder_name(self) -> str:
+        return 'context' if self.completer.model.context_active else 'patch'
+
     def diagnostics_values(self) -> dict:
         with self._lock:
             values = {'latency_ms': f'{self._latency_ms:.1f}',
@@ -455,6 +466,7 @@ class CompleterNode(Node):
                       **{k: str(v) for k, v in self._stats.items()},
                       'model': self.completer.model.name,
                       'backend': self.completer.model.backend,
+                      'decoder': self._decoder_name(),
                       'goal': format_goal(self._goals, self.layer_names),
                       'input_format': self.input_format}
         return values

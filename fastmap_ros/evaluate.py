@@ -1,5 +1,6 @@
-"""`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap
-without object-aware masking, nearest-observed fill and observed-only on the same cases; plus a
+"""`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap with
+the paper's patch decoder only (where the model has a context decoder), FastMap without
+object-aware masking, nearest-observed fill and observed-only on the same cases; plus a
 reference row that is not a method: the tokenizer's ceiling, the masked patches decoded from the
 ground truth's own tokens (what a transformer that predicts every token right would score)."""
 import argparse
@@ -99,6 +100,11 @@ def main(argv=None):
     model = FastMap(args.model, threads=args.threads, decode=args.decode)
     rows['FastMap'] = evaluate(model_predictor(model, True), cases)
     rows['FastMap']['size'] = _size(model)
+    if model.context is not None:
+        model.use_context = False
+        rows['FastMap, patch decoder only'] = evaluate(model_predictor(model, True), cases)
+        rows['FastMap, patch decoder only']['size'] = _size(model)
+        model.use_context = True
     if args.ablation_model and os.path.exists(args.ablation_model):
         ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode)
         rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)

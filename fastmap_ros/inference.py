@@ -8,7 +8,8 @@ import torch
 
 from .backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
                        select_backend)
-from .checkpoint import DEFAULT_MODEL, load_model
+from .checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
+from .context_decoder import nearest_fill
 from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
 from .tokenizer import patches_to_map
 
@@ -32,7 +33,7 @@ class FastMap:
 
     def __init__(self, model_path: str = None, threads: int = None, decode: str = 'argmax',
                  min_observed: float = 0.5, backend: str = None, background: bool = False,
-                 on_backend=None):
+                 on_backend=None, use_context: bool = True):
         if decode not in DECODE_MODES:
             raise ValueError(f'decode must be one of {DECODE_MODES}, not {decode!r}')
         if threads:
@@ -40,6 +41,9 @@ class FastMap:
         self.path = model_path or DEFAULT_MODEL
         self.cfg, self.tokenizer, self.transformer, self.info = load_model(self.path)
         self.decode = decode
+        # the model file's context decoder (None without one); use_context can switch it off at any time
+        self.context = load_context_decoder(self.path, self.cfg)
+        self.use_context = bool(use_context)
         self.min_observed = float(min_observed)
         self.layer_names = tuple(self.cfg.get('layer_names', LAYER_NAMES))
         self.mask_index = self.transformer.mask_index
@@ -86,8 +90,14 @@ class FastMap:
         return self.cfg.get('name', os.path.basename(self.path))
 
     @property
+    def context_active(self) -> bool:
+        """Whether completions go through the context decoder (the model has one and it is on)."""
+        return self.context is not None and self.use_context
+
+    @property
     def num_params(self) -> int:
-        return sum(p.numel() for m in (self.tokenizer, self.transformer) for p in m.parameters())
+        parts = (self.tokenizer, self.transformer) + ((self.context,) if self.context_active else ())
+        return sum(p.numel() for m in parts for p in m.parameters())
 
     @property
     def size_bytes(self) -> int:
@@ -109,12 +119,10 @@ class FastMap:
         return torch.softmax(logits.float(), -1)
 
     @torch.no_grad()
-    def complete_windows(self, layers, observed, goals, conditional: bool = True):
-        """layers (B, 16, 224, 224) in [0, 1], observed (B, 224, 224) bool, goals (B,) layer 1..15
-        or -1. Returns numpy (probs (B, 16, 224, 224) float32, goal_likelihood (B, 224, 224) float32)."""
-        layers = torch.as_tensor(np.asarray(layers), dtype=torch.float32)
-        observed = torch.as_tensor(np.asarray(observed, dtype=bool))
-        goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
+    def patch_decode(self, layers, observed, goals, conditional: bool = True):
+        """The tokenizer's decode of the completed token grid, before the context decoder and
+        paste-back. Tensors in: layers (B, 16, 224, 224) float, observed (B, 224, 224) bool, goals (B,)
+        int64. Returns (decoded (B, 16, 224, 224), goal likelihood (B, 224, 224)) tensors."""
         B = layers.shape[0]
         runner = self._runner  # read once: a background preparation may switch it
         if runner is None:
@@ -137,10 +145,24 @@ class FastMap:
             rows = masked & (g == goal).view(B, 1)
             gl[rows] = probs[rows] @ goal_table[:, goal]
         gl = patches_to_map(gl.view(B, GRID, GRID, 1, PATCH, PATCH))[:, 0]
-        gl = torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+        return out, torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+
+    @torch.no_grad()
+    def complete_windows(self, layers, observed, goals, conditional: bool = True):
+        """layers (B, 16, 224, 224) in [0, 1], observed (B, 224, 224) bool, goals (B,) layer 1..15
+        or -1. Returns numpy (probs (B, 16, 224, 224) float32, goal_likelihood (B, 224, 224) float32)."""
+        layers = torch.as_tensor(np.asarray(layers), dtype=torch.float32)
+        observed = torch.as_tensor(np.asarray(observed, dtype=bool))
+        goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
+        B = layers.shape[0]
+        out, gl = self.patch_decode(layers, observed, goals, conditional)
+        if self.context_active:
+            nearest = torch.from_numpy(nearest_fill(layers.numpy(), observed.numpy()))
+            out = torch.sigmoid(self.context(out, layers, observed, nearest, gl,
+                                             goals if conditional else torch.full_like(goals, -1)))
         # paste-back: observed cells are the input
-        obs = observed.unsqueeze(1)
-        out = torch.where(obs, layers, out)
+        out = torch.where(observed.unsqueeze(1), layers, out)
+        g = goals.clamp_min(1)
         goal_layer = layers[torch.arange(B), g]
         gl = torch.where(observed, goal_layer * (goals >= 1).view(B, 1, 1), gl)
         return out.numpy(), gl.numpy()

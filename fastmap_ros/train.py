@@ -1,4 +1,5 @@
-"""`python -m fastmap_ros train`: BitVAE tokenizer, then token dataset, then mask transformer.
+"""`python -m fastmap_ros train`: BitVAE tokenizer, then token dataset, then mask transformer; then
+(`--stage context`, from a trained model file) the context decoder with both of them frozen.
 
 Every stage checkpoints into the run directory and resumes from it when started again."""
 import argparse
@@ -14,7 +15,8 @@ from tqdm import tqdm
 
 from .checkpoint import build_tokenizer, build_transformer, load_model, save_model
 from .config import load_config
-from .data import load_floors, patch_presence, training_windows
+from .context_decoder import ContextDecoder, masked_loss, nearest_fill
+from .data import load_floors, objmask50_cases, patch_mask_to_cells, patch_presence, training_windows
 from .layers import LAYER_NAMES, NUM_LAYERS
 from .masking import make_mask, mask_ratio, pick_goal
 from .tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
@@ -234,6 +236,88 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
     return model
 
 
+def context_batch(fastmap, floors, rng, count, p_object, p_uncond, ratios=(0.2, 0.75)):
+    """One step of context-decoder inputs: random windows masked as in transformer training (goal
+    patches plus random ones, ratio uniform in `ratios`), completed by the frozen FastMap.
+    Returns (decoder inputs tuple, truth (B, C, H, W), masked (B, H, W))."""
+    windows, observed, goals = [], [], []
+    for win in training_windows(floors, rng, count):
+        u = rng.random()
+        goal = pick_goal(win.reshape(NUM_LAYERS, -1).sum(1), rng) if u >= p_uncond else -1
+        object_aware = goal >= 1 and u >= 1 - p_object
+        mask = make_mask(patch_presence(win), rng.uniform(*ratios), goal if object_aware else -1, rng)
+        windows.append(win)
+        observed.append(~patch_mask_to_cells(mask))
+        goals.append(goal)
+    truth = torch.from_numpy(np.stack(windows)).float()
+    obs = torch.from_numpy(np.stack(observed))
+    goals = torch.tensor(goals, dtype=torch.int64)
+    layers = truth * obs.unsqueeze(1)
+    decoded, likelihood = fastmap.patch_decode(layers, obs, goals)
+    nearest = torch.from_numpy(nearest_fill(layers.numpy(), obs.numpy()))
+    return (decoded, layers, obs, nearest, likelihood, goals), truth, ~obs
+
+
+def validate_context(fastmap, module, cases):
+    """objmask50 metrics of FastMap with `module` as its context decoder on fixed cases."""
+    from .evaluate import evaluate, model_predictor
+    fastmap.context, fastmap.use_context = module, True
+    try:
+        return evaluate(model_predictor(fastmap, True), cases)
+    finally:
+        fastmap.context, fastmap.use_context = None, False
+
+
+def train_context(cfg, init_path, train_floors, val_floors, run_dir):
+    """The context decoder on the frozen tokenizer and transformer of the model file init_path;
+    a model file per checkpoint (RUN_DIR/fastmap_context_step<N>.safetensors)."""
+    from .inference import FastMap
+    cc = cfg['train']['context']
+    torch.manual_seed(cfg['train']['seed'])
+    fastmap = FastMap(init_path, use_context=False)
+    module = ContextDecoder(**cfg['context_decoder'])
+    opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
+    ckpt = os.path.join(run_dir, 'context_state.pt')
+    step, _ = _load_state(ckpt, {'model': module}, opt)
+    rng = np.random.default_rng(cfg['train']['seed'] + 2000 + step)
+    # tuning cases: the validation floors with seed 1 (the eval table uses seed 0)
+    cases = objmask50_cases({i: f for i, f in enumerate(val_floors)}, cc['val_cases'], seed=1)
+    total = cc['steps']
+    bar = tqdm(total=total, initial=step, desc='context', dynamic_ncols=True, mininterval=5)
+    module.train()
+    while step < total:
+        for g in opt.param_groups:
+            g['lr'] = _lr(step, total, cc['lr'])
+        inputs, truth, masked = context_batch(fastmap, train_floors, rng, cc['batch'],
+                                              cc['p_object_mask'], cc['p_unconditional'])
+        loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[-1])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
+        opt.step()
+        step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
+                        goal=f'{goal_iou.item():.3f}')
+        if step % cc['checkpoint_every'] == 0 or step == total:
+            module.eval()
+            val = validate_context(fastmap, module, cases)
+            module.train()
+            _log(run_dir, {'stage': 'context', 'step': step, 'loss': loss.item(),
+                           'val': {k: v for k, v in val.items() if k != 'masked_iou_per_layer'},
+                           'time': time.time()})
+            _save_state(ckpt, step, {'model': module}, opt)
+            module.eval()
+            save_model(os.path.join(run_dir, f'fastmap_context_step{step}.safetensors'), cfg,
+                       fastmap.tokenizer, fastmap.transformer,
+                       {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
+                       context=module)
+            module.train()
+    bar.close()
+    module.eval()
+    return fastmap, module
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m fastmap_ros train', description=__doc__)
     ap.add_argument('--config', default=os.path.join('params', 'fastmap_default.yaml'))
@@ -241,7 +325,8 @@ def main(argv=None):
     ap.add_argument('--run-dir', default=os.path.join('runs', 'default'))
     ap.add_argument('--variant', choices=VARIANTS, default='objmask',
                     help='objmask: object-aware masking + goal token; random: random masks only, no goal')
-    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer'), default='all')
+    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context'), default='all',
+                    help='context: the context decoder on the frozen model of --init')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
     ap.add_argument('--init', default=None,
                     help='fine-tune: take the tokenizer and the starting transformer from this model file '
@@ -250,6 +335,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
+    # denormal floats made the context decoder's backward pass 4x slower once trained
+    torch.set_flush_denormal(True)
     cfg = load_config(args.config)
     os.makedirs(args.run_dir, exist_ok=True)
     val_names = cfg['train']['val_floors']
@@ -258,6 +345,22 @@ def main(argv=None):
     t0 = time.time()
     tok_path = os.path.join(args.run_dir, 'tokenizer_state.pt')
     init = None
+    if args.stage == 'context':
+        if not args.init:
+            raise SystemExit('--stage context needs --init MODEL (the tokenizer and transformer to keep)')
+        init_cfg = load_model(args.init)[0]
+        for part in ('tokenizer', 'transformer'):
+            if init_cfg[part] != cfg[part]:
+                raise SystemExit(f'--init {args.init}: its {part} {init_cfg[part]} differs from '
+                                 f'the config\'s {cfg[part]}')
+        fastmap, module = train_context(cfg, args.init, train, val, args.run_dir)
+        out = args.output or os.path.join(args.run_dir, 'fastmap_context.safetensors')
+        save_model(out, cfg, fastmap.tokenizer, fastmap.transformer,
+                   {**fastmap.info, 'context_from': os.path.basename(args.init),
+                    'context_trained_on': f'{args.maps} minus {val_names}',
+                    'context_train_seconds_this_invocation': round(time.time() - t0)}, context=module)
+        print(f'wrote {out}')
+        return
     if args.init:
         if args.stage != 'transformer':
             raise SystemExit('--init needs --stage transformer (the tokenizer comes from the model file)')

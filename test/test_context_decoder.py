@@ -1,0 +1,175 @@
+"""The context decoder: what it sees, loss on masked cells (and the goal layer), model files with
+and without it, FastMap's paste-back through it, and `train --stage context` with resume."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from fastmap_ros.baselines import nearest_observed_fill
+from fastmap_ros.checkpoint import load_context_decoder, load_model, read_metadata, save_model
+from fastmap_ros.context_decoder import ContextDecoder, masked_loss, nearest_fill
+from fastmap_ros.inference import FastMap
+from fastmap_ros.train import main as train_main
+from model_fixtures import TINY, make_tiny_model
+from test_train_cli import _write_floors
+
+CONTEXT = {**TINY, 'context_decoder': {'width': 8}}
+
+
+def _inputs(seed=0, batch=2):
+    g = torch.Generator().manual_seed(seed)
+    decoded = torch.rand(batch, 16, 64, 64, generator=g)
+    layers = (torch.rand(batch, 16, 64, 64, generator=g) > 0.8).float()
+    observed = torch.rand(batch, 64, 64, generator=g) > 0.5
+    nearest = torch.rand(batch, 16, 64, 64, generator=g)
+    return decoded, layers, observed, nearest, torch.rand(batch, 64, 64, generator=g), torch.tensor([3, -1])
+
+
+def test_untrained_context_decoder_is_nearest_fill_plus_the_goal_layers_patch_decode():
+    decoded, layers, observed, nearest, likelihood, goals = _inputs()  # goals: 3 and none
+    nearest = (nearest > 0.5).float()
+    decoded = (decoded > 0.7).float()
+    prob = torch.sigmoid(ContextDecoder(width=8)(decoded, layers, observed, nearest, likelihood, goals))
+    assert prob.shape == decoded.shape
+    expected = nearest > 0.5
+    expected[0, 3] |= decoded[0, 3] > 0.5
+    assert torch.equal(prob >= 0.5, expected)
+
+
+def _trained_like(seed):
+    """A context decoder whose last layer also reads the coarse features (as after training)."""
+    torch.manual_seed(seed)
+    module = ContextDecoder(width=8)
+    torch.nn.init.normal_(module.mix.weight, std=0.5)
+    return module
+
+
+def test_output_depends_on_goal_and_observed_cells():
+    module = _trained_like(0)
+    decoded, layers, observed, nearest, likelihood, _ = _inputs()
+    a = module(decoded, layers, observed, nearest, likelihood, torch.tensor([3, 3]))
+    b = module(decoded, layers, observed, nearest, likelihood, torch.tensor([5, 3]))
+    assert not torch.allclose(a[0], b[0]) and torch.allclose(a[1], b[1])
+    other = layers.clone()
+    other[0, 2, :8, :8] = 1 - other[0, 2, :8, :8]
+    c = module(decoded, other, observed, nearest, likelihood, torch.tensor([3, 3]))
+    assert not torch.allclose(a[0], c[0]) and torch.allclose(a[1], c[1])
+
+
+def test_masked_loss_ignores_observed_cells():
+    logits = torch.randn(2, 16, 32, 32)
+    target = (torch.rand(2, 16, 32, 32) > 0.7).float()
+    masked = torch.zeros(2, 32, 32, dtype=bool)
+    masked[:, :16] = True
+    changed = logits.clone()
+    changed[:, :, 16:] = 50.0  # observed rows: anything goes
+    goals = torch.tensor([2, -1])
+    assert torch.allclose(masked_loss(logits, target, masked, goals)[0],
+                          masked_loss(changed, target, masked, goals)[0])
+    # a perfect prediction of the masked cells scores near zero, a wrong one high
+    perfect = (target * 2 - 1) * 30
+    assert masked_loss(perfect, target, masked, goals)[0] < 0.05 < masked_loss(-perfect, target, masked, goals)[0]
+
+
+def test_goal_term_scores_the_goal_layer_and_weighs_misses_more():
+    target = torch.zeros(2, 16, 8, 8)
+    target[0, 4, :4] = 1
+    masked = torch.ones(2, 8, 8, dtype=bool)
+    logits = (target * 2 - 1) * 30
+    wrong_goal = logits.clone()
+    wrong_goal[0, 4] = -30  # case 0 misses its goal entirely
+    assert masked_loss(logits, target, masked, torch.tensor([4, -1]))[3] < 0.01
+    assert masked_loss(wrong_goal, target, masked, torch.tensor([4, -1]))[3] > 0.9
+    # without goals there is no goal term
+    assert masked_loss(wrong_goal, target, masked, torch.tensor([-1, -1]))[3] == 0
+    # as many false alarms as misses cost less than the misses
+    alarms = logits.clone()
+    alarms[0, 4, 4:] = 30
+    assert masked_loss(alarms, target, masked, torch.tensor([4, -1]))[3] < \
+        masked_loss(wrong_goal, target, masked, torch.tensor([4, -1]))[3]
+
+
+def test_nearest_fill_matches_the_baseline():
+    rng = np.random.default_rng(0)
+    layers = (rng.random((2, 16, 32, 32)) > 0.8).astype(np.float32)
+    observed = rng.random((2, 32, 32)) > 0.6
+    observed[1] = False  # nothing observed: stays empty
+    out = nearest_fill(layers * observed[:, None], observed)
+    assert np.array_equal(out[0], nearest_observed_fill(layers[0] * observed[0], observed[0], 1)[0])
+    assert not out[1].any()
+
+
+def test_model_file_round_trip_with_and_without_context_decoder(tmp_path):
+    plain = make_tiny_model(tmp_path / 'plain.safetensors')
+    cfg = load_model(plain)[0]
+    assert load_context_decoder(plain, cfg) is None and FastMap(plain).context is None
+    _, tok, tr, _ = load_model(plain)
+    module = _trained_like(1)
+    path = str(tmp_path / 'context.safetensors')
+    save_model(path, CONTEXT, tok, tr, {'variant': 'test'}, context=module)
+    assert json.loads(read_metadata(path)['config'])['context_decoder'] == {'width': 8}
+    loaded = load_context_decoder(path, load_model(path)[0])
+    for a, b in zip(module.state_dict().values(), loaded.state_dict().values()):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match='context_decoder'):
+        save_model(str(tmp_path / 'bad.safetensors'), TINY, tok, tr, context=module)
+
+
+def test_fastmap_with_context_decoder_keeps_observed_cells(tmp_path):
+    plain = make_tiny_model(tmp_path / 'plain.safetensors')
+    _, tok, tr, _ = load_model(plain)
+    module = _trained_like(2)
+    path = str(tmp_path / 'context.safetensors')
+    save_model(path, CONTEXT, tok, tr, context=module)
+    rng = np.random.default_rng(0)
+    layers = (rng.random((2, 16, 224, 224)) > 0.9).astype(np.float32)
+    observed = np.zeros((2, 224, 224), bool)
+    observed[:, :112] = True
+    layers *= observed[:, None]
+    with_context, without = FastMap(path), FastMap(path, use_context=False)
+    assert with_context.context_active and not without.context_active
+    assert with_context.num_params > without.num_params
+    for conditional in (True, False):
+        probs, gl = with_context.complete_windows(layers, observed, [3, 5], conditional=conditional)
+        assert probs.shape == (2, 16, 224, 224) and gl.shape == (2, 224, 224)
+        assert np.array_equal(probs[:, :, observed[0]], layers[:, :, observed[0]])
+        assert 0 <= probs.min() and probs.max() <= 1
+    plain_probs, plain_gl = without.complete_windows(layers, observed, [3, 5])
+    probs, gl = with_context.complete_windows(layers, observed, [3, 5])
+    assert not np.allclose(probs, plain_probs)
+    assert np.array_equal(gl, plain_gl)  # the goal likelihood stays the transformer's
+    with_context.use_context = False  # switched off at run time: the patch decoder's output
+    assert np.array_equal(with_context.complete_windows(layers, observed, [3, 5])[0], plain_probs)
+
+
+def test_train_context_stage_writes_snapshots_and_resumes(tmp_path):
+    _write_floors(tmp_path)
+    common = ['--maps', str(tmp_path / 'maps.npz'), '--threads', '1']
+    start = make_tiny_model(tmp_path / 'start.safetensors')
+    (tmp_path / 'ctx.yaml').write_text(
+        'name: tiny-test\ntokenizer: {num_bits: 9, enc_width: 16, dec_width: 16}\n'
+        'transformer: {dim: 32, depth: 1, heads: 2}\ncontext_decoder: {width: 8}\n'
+        'train:\n  val_floors: [house_3]\n  context: {steps: 4, batch: 2, lr: 0.001, checkpoint_every: 2,\n'
+        '    val_cases: 2, p_object_mask: 0.75, p_unconditional: 0.15}\n')
+    args = ['--config', str(tmp_path / 'ctx.yaml'), '--run-dir', str(tmp_path / 'run'),
+            '--stage', 'context', '--init', start] + common
+    train_main(args)
+    log = [json.loads(line) for line in open(tmp_path / 'run' / 'train_log.jsonl')]
+    assert [r['step'] for r in log] == [2, 4] and 'mIoU_masked' in log[0]['val']
+    out = str(tmp_path / 'run' / 'fastmap_context.safetensors')
+    _, tok0, tr0, _ = load_model(start)
+    cfg, tok1, tr1, info = load_model(out)
+    assert info['context_from'] == 'start.safetensors'
+    # tokenizer and transformer are frozen: the model file's own
+    for a, b in zip(list(tok0.state_dict().values()) + list(tr0.state_dict().values()),
+                    list(tok1.state_dict().values()) + list(tr1.state_dict().values())):
+        assert torch.equal(a, b)
+    trained = load_context_decoder(out, cfg)
+    snap = load_context_decoder(str(tmp_path / 'run' / 'fastmap_context_step2.safetensors'), cfg)
+    assert not torch.equal(snap.head.weight, trained.head.weight)
+    train_main(args)  # resumes at step 4: nothing more is trained or logged
+    assert len(open(tmp_path / 'run' / 'train_log.jsonl').readlines()) == 2
+    with pytest.raises(SystemExit, match='--init'):
+        train_main(['--config', str(tmp_path / 'ctx.yaml'), '--run-dir', str(tmp_path / 'x'),
+                    '--stage', 'context'] + common)
