@@ -24,8 +24,8 @@ a different map each time) on /fastmap/semantic_map at --rate Hz for --duration 
   count, node idle): tokenizer encode (FastMap.tokens_in), transformer (FastMap.token_probs), and
   the decode (the rest of FastMap.complete_windows: patch table lookup, likelihood, paste-back).
 
-With --configs, one node per MODEL:BACKEND (default = the shipped model, default-patch = the same
-with context_decoder:=false, vitb = ViT-B with random weights as in `python -m fastmap_ros bench`,
+With --configs, one node per MODEL:BACKEND (default = the shipped model, default-context = the same
+with context_decoder:=true, vitb = ViT-B with random weights as in `python -m fastmap_ros bench`,
 or a path) runs after the other in this one run, and a
 last table gives each one's end-to-end latency as a speed-up against the vitb config.
 
@@ -351,13 +351,13 @@ def vitb_model(threads) -> str:
 
 
 def parse_config(text, args):
-    """'MODEL:BACKEND' (MODEL: default, default-patch, vitb or a path) -> (label, model path or '',
-    backend, node parameters). default-patch: the shipped model with context_decoder:=false."""
+    """'MODEL:BACKEND' (MODEL: default, default-context, vitb or a path) -> (label, model path or '',
+    backend, node parameters). default-context: the shipped model with context_decoder:=true."""
     model, _, backend = text.rpartition(':') if ':' in text else (text, '', 'torch')
     if backend not in ('auto', 'torch', 'onnx', 'onnx-int8'):
         raise SystemExit(f'--configs {text!r}: unknown backend {backend!r}')
-    path = {'default': args.model, 'default-patch': args.model, 'vitb': None}.get(model, model)
-    params = ['context_decoder:=false'] if model == 'default-patch' else []
+    path = {'default': args.model, 'default-context': args.model, 'vitb': None}.get(model, model)
+    params = ['context_decoder:=true'] if model == 'default-context' else []
     return text, (vitb_model(args.threads) if path is None else path), backend, params
 
 

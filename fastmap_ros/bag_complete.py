@@ -328,7 +328,8 @@ def complete_bag(args, model=None, log=None) -> dict:
     if out_path.resolve().is_relative_to(in_path.resolve()) and in_path.is_dir():
         raise BagError('OUT must not lie inside IN')
     if model is None:
-        model = FastMap(args.model or None, threads=args.threads, backend=args.backend)
+        model = FastMap(args.model or None, threads=args.threads, backend=args.backend,
+                        use_context=not args.patch_decoder)
     completer = MapCompleter(model, overlap=args.overlap, smoothing=args.smoothing,
                              publish_layers=args.publish_layers, max_cells=args.max_cells)
     layer_names = completer.layer_names
@@ -478,6 +479,9 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: torch\'s)')
     ap.add_argument('--backend', choices=BACKENDS, default=None,
                     help='token step backend, as FastMap (default: $FASTMAP_BACKEND or torch)')
+    ap.add_argument('--patch-decoder', action='store_true',
+                    help="the tokenizer's patch decoder only, as the node's default context_decoder:=false "
+                         "(default: the model's context decoder where it has one)")
     ap.add_argument('--overlap', type=float, default=0.25,
                     help='window overlap, as the node\'s window_overlap (default: %(default)s)')
     ap.add_argument('--smoothing', type=float, default=0.0,

@@ -253,10 +253,12 @@ class CompleterNode(Node):
             ('output_prefix', '/fastmap', _describe('Prefix of the output topics and the service.')),
             ('input_durability', 'volatile', _describe(
                 'Input QoS durability: volatile or transient_local (latched map publishers).')),
-            ('context_decoder', True, _describe(
-                'Decode masked cells with the model\'s context decoder (it also sees the observed '
-                'cells around each patch; more accurate, slower); false: the tokenizer\'s patch '
-                'decoder only, as in the paper. No effect with a model that has none.', read_only=False)),
+            ('context_decoder', False, _describe(
+                'true: decode masked cells with the model\'s context decoder, which also sees the '
+                'observed cells around each patch (about 2x the masked-cell IoU, about 27 ms more '
+                'per 224 x 224 window on 2 cores); false: the tokenizer\'s patch decoder only, as in '
+                'the paper (the real-time default). No effect with a model that has none.',
+                read_only=False)),
             ('publish_layers', False, _describe('Also publish completed_map/<layer> percent grids.')),
             ('window_overlap', 0.25, _describe('Share of overlap between 224 x 224 model windows.',
                                                float_range=(0.0, MAX_OVERLAP), read_only=False)),

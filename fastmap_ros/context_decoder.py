@@ -40,9 +40,12 @@ class ContextDecoder(nn.Module):
     nearest fill with the goal layer's patch decode added (logits +-3), so training starts from
     what each of the two does best."""
 
-    def __init__(self, width: int = 48, layers: int = NUM_LAYERS, fine: int = 8):
+    def __init__(self, width: int = 48, layers: int = NUM_LAYERS, fine: int = 8, goal_bias: float = 0.0):
+        """goal_bias: a logit offset on each case's goal layer, fitted after training on tuning cases
+        (scripts/calibrate_goal.py); it moves the goal layer's 0.5 threshold and nothing else."""
         super().__init__()
         self.layers = layers
+        self.goal_bias = float(goal_bias)
         self.stem = nn.Conv2d(3 * layers + 2, width, STRIDE, stride=STRIDE)
         self.goal = nn.Embedding(layers, width)  # row 0 (floor, never a goal) stands for no goal
         self.enc = ResBlock(width)
@@ -69,11 +72,29 @@ class ContextDecoder(nn.Module):
         x = x + self.goal(goals.clamp_min(0)).unsqueeze(-1).unsqueeze(-1)
         skip = self.enc(x)
         y = self.dec(skip + self.up(self.mid(self.down(skip))))
-        fine = F.pixel_shuffle(self.head(F.gelu(y)), STRIDE)
-        on_goal = (F.one_hot(goals.clamp_min(0), self.layers).to(decoded.dtype)
-                   * (goals >= 1).unsqueeze(1))[:, :, None, None]
-        z = torch.cat([F.gelu(fine), decoded, nearest, on_goal * likelihood.unsqueeze(1), on_goal * decoded, obs], 1)
-        return self.mix(z)
+        fine = F.gelu(F.pixel_shuffle(self.head(F.gelu(y)), STRIDE))
+        return self._mix(fine, decoded, nearest, likelihood, obs, goals)
+
+    def _mix(self, fine, decoded, nearest, likelihood, obs, goals):
+        """self.mix over [fine, decoded, nearest, goal likelihood and patch decode on the goal layer,
+        observed], as matrix products per part: the same sum without building the 73-channel input
+        (4x faster on CPU than the 1 x 1 convolution on it)."""
+        B, C, H, W = decoded.shape
+        f, c = fine.shape[1], self.layers
+        w = self.mix.weight.view(c, -1)
+        parts = ((w[:, :f], fine), (w[:, f:f + c], decoded), (w[:, f + c:f + 2 * c], nearest),
+                 (w[:, -1:], obs))
+        out = sum(torch.matmul(wp, x.reshape(B, x.shape[1], H * W)) for wp, x in parts)
+        out = out + self.mix.bias.view(1, c, 1)
+        rows = torch.nonzero(goals >= 1).flatten()
+        if len(rows):
+            g = goals[rows]
+            w_like, w_dec = w[:, f + 2 * c:f + 3 * c], w[:, f + 3 * c:f + 4 * c]
+            goal_maps = torch.stack([likelihood[rows], decoded[rows, g]], 1).view(len(rows), 2, H * W)
+            weights = torch.stack([w_like[:, g].T, w_dec[:, g].T], 2)  # (rows, c, 2)
+            out = out.index_add(0, rows, torch.bmm(weights, goal_maps))
+            out[rows, g] += self.goal_bias
+        return out.view(B, c, H, W)
 
 
 def masked_loss(logits: torch.Tensor, target: torch.Tensor, masked: torch.Tensor, goals: torch.Tensor):

@@ -43,9 +43,11 @@ def main(argv=None):
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
     ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--batch', type=int, default=16)
+    ap.add_argument('--patch-decoder', action='store_true',
+                    help="decode with the tokenizer's patch decoder only (skip the model's context decoder)")
     args = ap.parse_args(argv)
     data = read_input(args.input)
-    model = FastMap(args.model, threads=args.threads, decode=args.decode)
+    model = FastMap(args.model, threads=args.threads, decode=args.decode, use_context=not args.patch_decoder)
     probs, likelihood = predict_arrays(model, data['layers'], data['observed'].astype(bool),
                                        data['goal'].astype(np.int64), not args.unconditional, args.batch)
     out_dir = os.path.dirname(os.path.abspath(args.output))

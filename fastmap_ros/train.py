@@ -335,8 +335,16 @@ def main(argv=None):
     args = ap.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    # denormal floats made the context decoder's backward pass 4x slower once trained
+    # denormal floats made the context decoder's backward pass 4x slower once trained; the setting
+    # is process-wide (thread state), so it is undone when training returns
     torch.set_flush_denormal(True)
+    try:
+        return _train(args)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train(args):
     cfg = load_config(args.config)
     os.makedirs(args.run_dir, exist_ok=True)
     val_names = cfg['train']['val_floors']

@@ -13,8 +13,9 @@ completer:
     goal_topic: /fastmap/goal      # std_msgs/String: "chair", "bed, toilet", "" = no goal
     output_prefix: /fastmap        # completed_map, goal_likelihood, layers, complete (service)
     input_durability: volatile     # or transient_local for latched map publishers
-    context_decoder: true          # masked cells through the model's context decoder (more accurate,
-                                   # slower); false = the paper's patch decoder only (runtime settable)
+    context_decoder: false         # true: masked cells through the model's context decoder (about 2x the
+                                   # masked-cell IoU, ~27 ms more per window); false: the paper's patch
+                                   # decoder, the real-time default (settable at runtime)
     publish_layers: false          # also publish completed_map/<layer> (0..100 percent)
     window_overlap: 0.25           # overlap share of neighbouring 224 x 224 windows (0..0.75)
     likelihood_smoothing: 0.0      # Gaussian sigma in cells on unobserved likelihood (0..20)

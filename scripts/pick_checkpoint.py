@@ -7,6 +7,8 @@ tuning cases of the held-out floors: seed 1 by default, not the seed-0 cases the
 
 Prints one row per model and names the pick: the highest mIoU_masked among the models whose sSR
 and GL@1m are not below the reference's on the same cases (the reference itself if none is).
+--min-ssr X replaces the reference's sSR by X in that rule (for the context decoder, which trades
+some sSR for masked-cell IoU: X = 46, the model issue's bar).
 """
 import argparse
 import json
@@ -37,6 +39,7 @@ def main(argv=None):
     ap.add_argument('--cases', type=int, default=200)
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--min-ssr', type=float, default=None, help="sSR bar instead of the reference's")
     args = ap.parse_args(argv)
     val = json.loads(read_metadata(args.reference)['config'])['train']['val_floors']
     cases = objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
@@ -47,7 +50,8 @@ def main(argv=None):
         rows[path] = r
         print(f'| {os.path.basename(path)} | ' + ' | '.join(f'{r[k]:.2f}' for k in KEYS) + ' |', flush=True)
     ref = rows[args.reference]
-    ok = [p for p in args.models if rows[p]['sSR'] >= ref['sSR'] and rows[p]['GL@1m'] >= ref['GL@1m']]
+    min_ssr = ref['sSR'] if args.min_ssr is None else args.min_ssr
+    ok = [p for p in args.models if rows[p]['sSR'] >= min_ssr and rows[p]['GL@1m'] >= ref['GL@1m']]
     pick = max(ok, key=lambda p: rows[p]['mIoU_masked']) if ok else args.reference
     print(f'columns: {", ".join(KEYS)}\npick: {pick}')
     return 0

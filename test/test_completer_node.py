@@ -153,11 +153,12 @@ def test_runtime_parameters(ros):
     assert node.set_parameters([Parameter('likelihood_smoothing', value=1.5)])[0].successful
     assert node.completer.smoothing == 1.5
     assert node.set_parameters([Parameter('likelihood_smoothing', value=0.0)])[0].successful
-    assert node.set_parameters([Parameter('context_decoder', value=False)])[0].successful
     assert not node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'patch'
     assert node.set_parameters([Parameter('context_decoder', value=True)])[0].successful
     assert node.completer.model.use_context
     assert node.diagnostics_values()['decoder'] == ('context' if node.completer.model.context else 'patch')
+    assert node.set_parameters([Parameter('context_decoder', value=False)])[0].successful
+    assert not node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'patch'
 
 
 def test_explore_labels_bag(ros, bag_path, read_bag):

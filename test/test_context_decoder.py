@@ -173,3 +173,15 @@ def test_train_context_stage_writes_snapshots_and_resumes(tmp_path):
     with pytest.raises(SystemExit, match='--init'):
         train_main(['--config', str(tmp_path / 'ctx.yaml'), '--run-dir', str(tmp_path / 'x'),
                     '--stage', 'context'] + common)
+
+
+def test_goal_offset_moves_only_the_goal_layer_of_cases_with_a_goal():
+    module = _trained_like(3)
+    inputs = _inputs()  # goals 3 and none
+    base = module(*inputs)
+    module.goal_bias = 1.5
+    shifted = module(*inputs)
+    diff = shifted - base
+    assert torch.allclose(diff[0, 3], torch.full_like(diff[0, 3], 1.5))
+    diff[0, 3] = 0
+    assert torch.equal(diff, torch.zeros_like(diff))
