@@ -21,6 +21,7 @@ from .metrics import ObjMaskMetrics
 
 # trained like the default but with random masks only and no goal token (not installed with the wheel)
 ABLATION_MODEL = os.path.join(PACKAGE_DIR, 'models', 'ablation', 'fastmap_wo_obmask.safetensors')
+GIBSON_MAPS = os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz')
 COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR',
            'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
 
@@ -60,6 +61,21 @@ def evaluate(predictor, cases, oracle: bool = False) -> dict:
     return out
 
 
+def add_tuning_args(ap: argparse.ArgumentParser):
+    """The options of the scripts that compare or fit models on tuning cases of the held-out floors
+    (seed 1 by default, not the seed-0 cases the README reports)."""
+    ap.add_argument('--maps', default=GIBSON_MAPS)
+    ap.add_argument('--cases', type=int, default=200)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--threads', type=int, default=2)
+
+
+def tuning_cases(args, model_path: str):
+    """-> (the model file's val_floors, objmask50 cases from them per add_tuning_args' options)."""
+    val = json.loads(read_metadata(model_path)['config'])['train']['val_floors']
+    return val, objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
+
+
 def format_table(rows: dict) -> str:
     head = ['method'] + list(COLUMNS) + ['ms/map', 'size']
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
@@ -75,7 +91,7 @@ def _size(model: FastMap) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m fastmap_ros eval', description=__doc__)
-    ap.add_argument('--maps', default=os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz'))
+    ap.add_argument('--maps', default=GIBSON_MAPS)
     ap.add_argument('--floors', default=None,
                     help="comma-separated floors (default: the model's held-out val_floors; 'all' for every floor)")
     ap.add_argument('--cases', type=int, default=300)

@@ -29,7 +29,9 @@ class FastMap:
     one it got (an ONNX Runtime problem falls back to torch with a warning).
     background: when the backend needs an export or auto's measurement first, run on torch now and
     prepare it in a child process, switching once it is ready (then on_backend(name) is called);
-    a start that never waits for an export (the node)."""
+    a start that never waits for an export (the node).
+    use_context: decode through the model file's context decoder when it has one (context_decoder.py;
+    self.use_context can be switched at any time); False: the patch table only, as in the paper."""
 
     def __init__(self, model_path: str = None, threads: int = None, decode: str = 'argmax',
                  min_observed: float = 0.5, backend: str = None, background: bool = False,

@@ -30,6 +30,19 @@ def _lr(step, total, base, warmup=100):
     return base * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
 
 
+def _steps(opt, start: int, total: int, base_lr: float, desc: str, warmup: int = 100):
+    """The steps of a run from `start` (a resumed checkpoint) to `total`: each one's learning rate is
+    set (warm-up, then cosine) and it is counted on a progress bar. Yields (number of the step once
+    done, the bar)."""
+    bar = tqdm(total=total, initial=start, desc=desc, dynamic_ncols=True, mininterval=5)
+    for step in range(start, total):
+        for g in opt.param_groups:
+            g['lr'] = _lr(step, total, base_lr, warmup)
+        bar.update(1)
+        yield step + 1, bar
+    bar.close()
+
+
 def _save_state(path, step, modules: dict, opt, extra=None):
     state = {'step': torch.tensor(step), 'optimizer': opt.state_dict()}
     for name, m in modules.items():
@@ -93,11 +106,8 @@ def train_tokenizer(cfg, train_floors, val_floors, run_dir):
     val = _patch_batch(list(training_windows(val_floors, np.random.default_rng(123), 24)),
                        np.random.default_rng(0), 0.05)
     total = tc['steps']
-    bar = tqdm(total=total, initial=step, desc='tokenizer', dynamic_ncols=True, mininterval=5)
     model.train()
-    while step < total:
-        for g in opt.param_groups:
-            g['lr'] = _lr(step, total, tc['lr'])
+    for step, bar in _steps(opt, step, total, tc['lr'], 'tokenizer'):
         patches = _patch_batch(list(training_windows(train_floors, rng, tc['batch_windows'])), rng,
                                tc['empty_keep'], tc['batch_patches'])
         features = model.encoder(patches).reshape(-1, model.num_bits)
@@ -109,8 +119,6 @@ def train_tokenizer(cfg, train_floors, val_floors, run_dir):
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        step += 1
-        bar.update(1)
         bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(bits_to_index(features))),
                         bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
         if step % cfg['train']['checkpoint_every'] == 0 or step == total:
@@ -120,7 +128,6 @@ def train_tokenizer(cfg, train_floors, val_floors, run_dir):
             _log(run_dir, {'stage': 'tokenizer', 'step': step, 'loss': loss.item(), 'val_iou': ious,
                            'time': time.time()})
             _save_state(ckpt, step, {'model': model}, opt)
-    bar.close()
     model.eval()
     return model
 
@@ -201,12 +208,9 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
     step, _ = _load_state(ckpt, {'model': model}, opt)
     rng = np.random.default_rng(cfg['train']['seed'] + 1000 + step)
     total, n = tc['steps'], len(data['tokens'])
-    bar = tqdm(total=total, initial=step, desc=f'transformer[{variant}]', dynamic_ncols=True, mininterval=5)
     model.train()
-    while step < total:
-        for g in opt.param_groups:
-            g['lr'] = _lr(step, total, tc['lr'], warmup=200)
-        ratio = mask_ratio(step, total, rng)
+    for step, bar in _steps(opt, step, total, tc['lr'], f'transformer[{variant}]', warmup=200):
+        ratio = mask_ratio(step - 1, total, rng)
         idx = rng.integers(0, n, tc['batch'])
         x, goal, y, m = transformer_batch(data, idx, ratio, rng, p_object, p_uncond, model.mask_index)
         logits = model(x, None if variant == 'random' else goal)
@@ -215,8 +219,6 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
-        step += 1
-        bar.update(1)
         bar.set_postfix(loss=f'{loss.item():.3f}', ratio=f'{ratio:.2f}')
         if step % cfg['train']['checkpoint_every'] == 0 or step == total:
             model.eval()
@@ -231,7 +233,6 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
                 save_model(os.path.join(run_dir, f'fastmap_{variant}_step{step}.safetensors'), cfg,
                            tokenizer, model, {'variant': variant, 'step': step})
                 model.train()
-    bar.close()
     model.eval()
     return model
 
@@ -283,11 +284,8 @@ def train_context(cfg, init_path, train_floors, val_floors, run_dir):
     # tuning cases: the validation floors with seed 1 (the eval table uses seed 0)
     cases = objmask50_cases({i: f for i, f in enumerate(val_floors)}, cc['val_cases'], seed=1)
     total = cc['steps']
-    bar = tqdm(total=total, initial=step, desc='context', dynamic_ncols=True, mininterval=5)
     module.train()
-    while step < total:
-        for g in opt.param_groups:
-            g['lr'] = _lr(step, total, cc['lr'])
+    for step, bar in _steps(opt, step, total, cc['lr'], 'context'):
         inputs, truth, masked = context_batch(fastmap, train_floors, rng, cc['batch'],
                                               cc['p_object_mask'], cc['p_unconditional'])
         loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[-1])
@@ -295,8 +293,6 @@ def train_context(cfg, init_path, train_floors, val_floors, run_dir):
         loss.backward()
         torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
         opt.step()
-        step += 1
-        bar.update(1)
         bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
                         goal=f'{goal_iou.item():.3f}')
         if step % cc['checkpoint_every'] == 0 or step == total:
@@ -313,7 +309,6 @@ def train_context(cfg, init_path, train_floors, val_floors, run_dir):
                        {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
                        context=module)
             module.train()
-    bar.close()
     module.eval()
     return fastmap, module
 

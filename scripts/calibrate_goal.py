@@ -12,15 +12,13 @@ precision within 1 m is not below the patch decoder's (the same model without th
 on the same cases; the smaller offset on ties. The offset is in the config metadata.
 """
 import argparse
-import json
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from fastmap_ros.checkpoint import load_context_decoder, load_model, read_metadata, save_model  # noqa: E402
-from fastmap_ros.data import load_floors, objmask50_cases  # noqa: E402
-from fastmap_ros.evaluate import evaluate, model_predictor  # noqa: E402
+from fastmap_ros.checkpoint import load_context_decoder, load_model, save_model  # noqa: E402
+from fastmap_ros.evaluate import add_tuning_args, evaluate, model_predictor, tuning_cases  # noqa: E402
 from fastmap_ros.inference import FastMap  # noqa: E402
 
 OFFSETS = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
@@ -31,16 +29,12 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('model', help='a model file with a context decoder')
     ap.add_argument('--output', required=True)
-    ap.add_argument('--maps', default=os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz'))
-    ap.add_argument('--cases', type=int, default=200)
-    ap.add_argument('--seed', type=int, default=1)
-    ap.add_argument('--threads', type=int, default=2)
+    add_tuning_args(ap)
     args = ap.parse_args(argv)
     model = FastMap(args.model, threads=args.threads)
     if model.context is None:
         raise SystemExit(f'{args.model} has no context decoder')
-    val = json.loads(read_metadata(args.model)['config'])['train']['val_floors']
-    cases = objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
+    val, cases = tuning_cases(args, args.model)
     print(f'{len(cases)} tuning cases from {val} (seed {args.seed}); columns: {", ".join(KEYS)}')
     model.use_context = False
     ref = evaluate(model_predictor(model, True), cases)

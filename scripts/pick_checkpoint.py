@@ -11,16 +11,13 @@ and GL@1m are not below the reference's on the same cases (the reference itself 
 some sSR for masked-cell IoU: X = 46, the model issue's bar).
 """
 import argparse
-import json
 import os
 import re
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from fastmap_ros.checkpoint import read_metadata  # noqa: E402
-from fastmap_ros.data import load_floors, objmask50_cases  # noqa: E402
-from fastmap_ros.evaluate import evaluate, model_predictor  # noqa: E402
+from fastmap_ros.evaluate import add_tuning_args, evaluate, model_predictor, tuning_cases  # noqa: E402
 from fastmap_ros.inference import FastMap  # noqa: E402
 
 KEYS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
@@ -35,14 +32,10 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('models', nargs='+')
     ap.add_argument('--reference', required=True)
-    ap.add_argument('--maps', default=os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz'))
-    ap.add_argument('--cases', type=int, default=200)
-    ap.add_argument('--seed', type=int, default=1)
-    ap.add_argument('--threads', type=int, default=2)
+    add_tuning_args(ap)
     ap.add_argument('--min-ssr', type=float, default=None, help="sSR bar instead of the reference's")
     args = ap.parse_args(argv)
-    val = json.loads(read_metadata(args.reference)['config'])['train']['val_floors']
-    cases = objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
+    val, cases = tuning_cases(args, args.reference)
     print(f'{len(cases)} tuning cases from {val} (seed {args.seed})')
     rows = {}
     for path in [args.reference] + sorted(args.models, key=_step):
