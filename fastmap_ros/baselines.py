@@ -1,4 +1,5 @@
-"""Reference predictors for the evaluation table: observed-only and nearest-observed fill."""
+"""Reference predictors for the evaluation table (observed-only, nearest-observed fill) and the batched
+nearest fill that the context decoder also reads."""
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
@@ -9,10 +10,22 @@ def observed_only(layers: np.ndarray, observed: np.ndarray, goal: int):
     return probs, np.zeros(observed.shape, np.float32)
 
 
+def nearest_fill(layers: np.ndarray, observed: np.ndarray) -> np.ndarray:
+    """(B, C, H, W), (B, H, W) bool -> (B, C, H, W) float32: every unobserved cell copies its
+    nearest observed cell; a window with nothing (or everything) observed is its observed cells."""
+    out = np.zeros(layers.shape, np.float32)
+    for b in range(len(layers)):
+        if observed[b].all() or not observed[b].any():
+            out[b] = layers[b] * observed[b]
+            continue
+        _, (iy, ix) = distance_transform_edt(~observed[b], return_indices=True)
+        out[b] = layers[b][:, iy, ix]
+    return out
+
+
 def nearest_observed_fill(layers: np.ndarray, observed: np.ndarray, goal: int):
     """Every unobserved cell copies the nearest observed cell; padding counts as observed."""
     if observed.all() or not observed.any():
         return observed_only(layers, observed, goal)
-    _, (iy, ix) = distance_transform_edt(~observed, return_indices=True)
-    probs = layers[:, iy, ix].astype(np.float32)
+    probs = nearest_fill(layers[None], observed[None])[0]
     return probs, probs[goal] if goal >= 1 else np.zeros(observed.shape, np.float32)

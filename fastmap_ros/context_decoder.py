@@ -5,29 +5,14 @@ couch). This small residual CNN takes the patch decode of the completed token gr
 the observed cells, their nearest-observed fill and the goal likelihood, and returns per-layer
 logits for the whole window. It is trained with the tokenizer and transformer frozen
 (`train --stage context`)."""
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from scipy.ndimage import distance_transform_edt
 
 from .layers import NUM_LAYERS
 from .tokenizer import ResBlock
 
 STRIDE = 4  # the network works at 1/4 and 1/8 of the 5 cm grid
-
-
-def nearest_fill(layers: np.ndarray, observed: np.ndarray) -> np.ndarray:
-    """(B, C, H, W), (B, H, W) bool -> (B, C, H, W) float32: every unobserved cell copies its
-    nearest observed cell (a window with nothing observed stays empty)."""
-    out = np.zeros(layers.shape, np.float32)
-    for b in range(len(layers)):
-        if observed[b].all() or not observed[b].any():
-            out[b] = layers[b] * observed[b]
-            continue
-        _, (iy, ix) = distance_transform_edt(~observed[b], return_indices=True)
-        out[b] = layers[b][:, iy, ix]
-    return out
 
 
 class ContextDecoder(nn.Module):

@@ -9,7 +9,7 @@ import torch
 from .backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
                        select_backend)
 from .checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
-from .context_decoder import nearest_fill
+from .baselines import nearest_fill
 from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
 from .tokenizer import patches_to_map
 

@@ -13,9 +13,10 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from .baselines import nearest_fill
 from .checkpoint import build_tokenizer, build_transformer, load_model, save_model
 from .config import load_config
-from .context_decoder import ContextDecoder, masked_loss, nearest_fill
+from .context_decoder import ContextDecoder, masked_loss
 from .data import load_floors, objmask50_cases, patch_mask_to_cells, patch_presence, training_windows
 from .layers import LAYER_NAMES, NUM_LAYERS
 from .masking import make_mask, mask_ratio, pick_goal

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros.baselines import nearest_observed_fill
+from fastmap_ros.baselines import nearest_fill, nearest_observed_fill
 from fastmap_ros.checkpoint import load_context_decoder, load_model, read_metadata, save_model
-from fastmap_ros.context_decoder import ContextDecoder, masked_loss, nearest_fill
+from fastmap_ros.context_decoder import ContextDecoder, masked_loss
 from fastmap_ros.inference import FastMap
 from fastmap_ros.train import main as train_main
 from model_fixtures import TINY, make_tiny_model
