@@ -76,6 +76,14 @@ def tuning_cases(args, model_path: str):
     return val, objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
 
 
+TUNING_COLUMNS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
+
+
+def tuning_row(name: str, r: dict) -> str:
+    """One markdown row of TUNING_COLUMNS, as the tuning scripts print them."""
+    return f'| {name} | ' + ' | '.join(f'{r[k]:.2f}' for k in TUNING_COLUMNS) + ' |'
+
+
 def format_table(rows: dict) -> str:
     head = ['method'] + list(COLUMNS) + ['ms/map', 'size']
     lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]

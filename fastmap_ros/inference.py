@@ -8,8 +8,8 @@ import torch
 
 from .backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
                        select_backend)
-from .checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
 from .baselines import nearest_fill
+from .checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
 from .layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
 from .tokenizer import patches_to_map
 

@@ -31,6 +31,15 @@ def make_mask(presence: np.ndarray, ratio: float, goal: int, rng: np.random.Gene
     return mask
 
 
+def draw_goal(cell_counts: np.ndarray, rng: np.random.Generator, p_object: float, p_uncond: float):
+    """A training case's goal and the goal its mask holds: with probability p_uncond no goal (-1);
+    otherwise pick_goal's, masked object-aware (all its patches) with probability p_object, else
+    randomly. -> (goal, goal for make_mask: the goal or -1)."""
+    u = rng.random()
+    goal = pick_goal(cell_counts, rng) if u >= p_uncond else -1
+    return goal, (goal if goal >= 1 and u >= 1 - p_object else -1)
+
+
 def pick_goal(cell_counts: np.ndarray, rng: np.random.Generator, min_cells: int = 4) -> int:
     """A goal layer (1..C-1) with at least min_cells cells, uniformly; -1 if there is none."""
     candidates = np.flatnonzero(cell_counts[1:] >= min_cells) + 1

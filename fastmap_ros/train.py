@@ -19,7 +19,7 @@ from .config import load_config
 from .context_decoder import ContextDecoder, masked_loss
 from .data import load_floors, objmask50_cases, patch_mask_to_cells, patch_presence, training_windows
 from .layers import LAYER_NAMES, NUM_LAYERS
-from .masking import make_mask, mask_ratio, pick_goal
+from .masking import draw_goal, make_mask, mask_ratio
 from .tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
 
 VARIANTS = ('objmask', 'random')
@@ -168,10 +168,8 @@ def transformer_batch(data, idx, ratio, rng, p_object, p_uncond, mask_index):
     goals = np.full(len(idx), -1, dtype=np.int64)
     masks = np.zeros(tokens.shape, dtype=bool)
     for r, i in enumerate(idx):
-        u = rng.random()
-        goal = pick_goal(data['counts'][i], rng) if u >= p_uncond else -1
-        object_aware = goal >= 1 and u >= 1 - p_object
-        masks[r] = make_mask(data['presence'][i], ratio, goal if object_aware else -1, rng)
+        goal, mask_goal = draw_goal(data['counts'][i], rng, p_object, p_uncond)
+        masks[r] = make_mask(data['presence'][i], ratio, mask_goal, rng)
         goals[r] = goal
     tokens_in = np.where(masks, mask_index, tokens)
     return (torch.from_numpy(tokens_in), torch.from_numpy(goals), torch.from_numpy(tokens),
@@ -244,10 +242,8 @@ def context_batch(fastmap, floors, rng, count, p_object, p_uncond, ratios=(0.2, 
     Returns (decoder inputs tuple, truth (B, C, H, W), masked (B, H, W))."""
     windows, observed, goals = [], [], []
     for win in training_windows(floors, rng, count):
-        u = rng.random()
-        goal = pick_goal(win.reshape(NUM_LAYERS, -1).sum(1), rng) if u >= p_uncond else -1
-        object_aware = goal >= 1 and u >= 1 - p_object
-        mask = make_mask(patch_presence(win), rng.uniform(*ratios), goal if object_aware else -1, rng)
+        goal, mask_goal = draw_goal(win.reshape(NUM_LAYERS, -1).sum(1), rng, p_object, p_uncond)
+        mask = make_mask(patch_presence(win), rng.uniform(*ratios), mask_goal, rng)
         windows.append(win)
         observed.append(~patch_mask_to_cells(mask))
         goals.append(goal)

@@ -18,11 +18,11 @@ import sys
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from fastmap_ros.checkpoint import load_context_decoder, load_model, save_model  # noqa: E402
-from fastmap_ros.evaluate import add_tuning_args, evaluate, model_predictor, tuning_cases  # noqa: E402
+from fastmap_ros.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
+                                  TUNING_COLUMNS, tuning_row)
 from fastmap_ros.inference import FastMap  # noqa: E402
 
 OFFSETS = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
-KEYS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
 
 
 def main(argv=None):
@@ -35,16 +35,16 @@ def main(argv=None):
     if model.context is None:
         raise SystemExit(f'{args.model} has no context decoder')
     val, cases = tuning_cases(args, args.model)
-    print(f'{len(cases)} tuning cases from {val} (seed {args.seed}); columns: {", ".join(KEYS)}')
+    print(f'{len(cases)} tuning cases from {val} (seed {args.seed}); columns: {", ".join(TUNING_COLUMNS)}')
     model.use_context = False
     ref = evaluate(model_predictor(model, True), cases)
-    print('| patch decoder | ' + ' | '.join(f'{ref[k]:.2f}' for k in KEYS) + ' |', flush=True)
+    print(tuning_row('patch decoder', ref), flush=True)
     model.use_context = True
     rows = {}
     for offset in OFFSETS:
         model.context.goal_bias = offset
         rows[offset] = r = evaluate(model_predictor(model, True), cases)
-        print(f'| goal offset {offset:+.1f} | ' + ' | '.join(f'{r[k]:.2f}' for k in KEYS) + ' |', flush=True)
+        print(tuning_row(f'goal offset {offset:+.1f}', r), flush=True)
     ok = [o for o in OFFSETS if rows[o]['goal_precision_1m'] >= ref['goal_precision_1m']] or [0.0]
     pick = max(ok, key=lambda o: (rows[o]['sSR'], -o))
     print(f'pick: goal offset {pick:+.1f}')

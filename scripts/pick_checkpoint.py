@@ -17,10 +17,9 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from fastmap_ros.evaluate import add_tuning_args, evaluate, model_predictor, tuning_cases  # noqa: E402
+from fastmap_ros.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
+                                  TUNING_COLUMNS, tuning_row)
 from fastmap_ros.inference import FastMap  # noqa: E402
-
-KEYS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
 
 
 def _step(path):
@@ -41,12 +40,12 @@ def main(argv=None):
     for path in [args.reference] + sorted(args.models, key=_step):
         r = evaluate(model_predictor(FastMap(path, threads=args.threads), True), cases)
         rows[path] = r
-        print(f'| {os.path.basename(path)} | ' + ' | '.join(f'{r[k]:.2f}' for k in KEYS) + ' |', flush=True)
+        print(tuning_row(os.path.basename(path), r), flush=True)
     ref = rows[args.reference]
     min_ssr = ref['sSR'] if args.min_ssr is None else args.min_ssr
     ok = [p for p in args.models if rows[p]['sSR'] >= min_ssr and rows[p]['GL@1m'] >= ref['GL@1m']]
     pick = max(ok, key=lambda p: rows[p]['mIoU_masked']) if ok else args.reference
-    print(f'columns: {", ".join(KEYS)}\npick: {pick}')
+    print(f'columns: {", ".join(TUNING_COLUMNS)}\npick: {pick}')
     return 0
 
 

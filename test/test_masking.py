@@ -1,6 +1,6 @@
 import numpy as np
 
-from fastmap_ros.masking import make_mask, mask_ratio, pick_goal
+from fastmap_ros.masking import draw_goal, make_mask, mask_ratio, pick_goal
 
 
 def test_schedule_two_phases():
@@ -45,3 +45,14 @@ def test_pick_goal_needs_four_cells():
     assert pick_goal(counts, rng) == -1
     counts[7] = 4
     assert {pick_goal(counts, rng) for _ in range(20)} == {7}
+
+
+def test_draw_goal_chooses_unconditional_object_aware_or_random_masks():
+    counts = np.array([500, 0, 10, 0, 7] + [0] * 11)
+    rng = np.random.default_rng(0)
+    assert draw_goal(counts, rng, p_object=1.0, p_uncond=1.0) == (-1, -1)
+    for _ in range(20):
+        goal, mask_goal = draw_goal(counts, rng, p_object=1.0, p_uncond=0.0)
+        assert goal in (2, 4) and mask_goal == goal
+        goal, mask_goal = draw_goal(counts, rng, p_object=0.0, p_uncond=0.0)
+        assert goal in (2, 4) and mask_goal == -1
