@@ -9,8 +9,10 @@ from safetensors.torch import load_file, save_file
 
 from .config import DEFAULTS, _merge
 from .context_decoder import ContextDecoder
+from .layers import NUM_LAYERS
 from .tokenizer import BitVAE
 from .transformer import MaskTransformer
+from .vq_tokenizer import VQVAE
 
 PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_MODEL = os.path.join(PACKAGE_DIR, 'models', 'fastmap_default.safetensors')
@@ -20,15 +22,22 @@ class ModelFileError(RuntimeError):
     """A model file is missing, unreadable or does not match its config."""
 
 
-def build_tokenizer(cfg: dict) -> BitVAE:
-    return BitVAE(**cfg['tokenizer'])
+def build_tokenizer(cfg: dict):
+    """The BitVAE, or with `tokenizer: {kind: vq}` the VQ-VAE of the FastMap-VQVAE comparison."""
+    kw = dict(cfg['tokenizer'])
+    kind = kw.pop('kind', 'bitvae')
+    if kind == 'vq':
+        return VQVAE(**kw)
+    if kind != 'bitvae':
+        raise ValueError(f'tokenizer kind must be bitvae or vq, not {kind!r}')
+    return BitVAE(**kw)
 
 
 def build_transformer(cfg: dict) -> MaskTransformer:
     return MaskTransformer(num_bits=cfg['tokenizer']['num_bits'], **cfg['transformer'])
 
 
-def save_model(path: str, cfg: dict, tokenizer: BitVAE, transformer: MaskTransformer, info: dict = None,
+def save_model(path: str, cfg: dict, tokenizer, transformer: MaskTransformer, info: dict = None,
                context: ContextDecoder = None):
     """context: the context decoder, saved when given (cfg must then hold `context_decoder`)."""
     parts = {'tokenizer': tokenizer, 'transformer': transformer}
@@ -64,7 +73,10 @@ def load_context_decoder(path: str, cfg: dict):
     if 'context_decoder' not in cfg:
         return None
     from safetensors import safe_open
-    module = ContextDecoder(**cfg['context_decoder'])
+    kw = dict(cfg['context_decoder'])
+    if 'goal_bias' in kw:  # files of session 3: one offset for every goal layer
+        kw['goal_offsets'] = [float(kw.pop('goal_bias'))] * kw.get('layers', NUM_LAYERS)
+    module = ContextDecoder(**kw)
     with safe_open(path, framework='pt') as f:
         state = {k[len('context.'):]: f.get_tensor(k) for k in f.keys() if k.startswith('context.')}
     _load_state(module, state, path, 'context')

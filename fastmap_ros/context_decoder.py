@@ -25,12 +25,20 @@ class ContextDecoder(nn.Module):
     nearest fill with the goal layer's patch decode added (logits +-3), so training starts from
     what each of the two does best."""
 
-    def __init__(self, width: int = 48, layers: int = NUM_LAYERS, fine: int = 8, goal_bias: float = 0.0):
-        """goal_bias: a logit offset on each case's goal layer, fitted after training on tuning cases
-        (scripts/calibrate_goal.py); it moves the goal layer's 0.5 threshold and nothing else."""
+    def __init__(self, width: int = 48, layers: int = NUM_LAYERS, fine: int = 8,
+                 offsets=None, goal_offsets=None):
+        """offsets, goal_offsets: per-layer logit offsets fitted after training on tuning cases
+        (scripts/calibrate_offsets.py), each moving one layer's 0.5 threshold and nothing else.
+        goal_offsets[c] replaces offsets[c] on layer c of a case whose goal is c: that is where a
+        searching robot wants a guess, while elsewhere a wrong guess only costs IoU. Zeros (as
+        trained) where not given. They are config, not weights: not in the state dict."""
         super().__init__()
         self.layers = layers
-        self.goal_bias = float(goal_bias)
+        self.offsets = torch.zeros(layers) if offsets is None else torch.tensor(offsets, dtype=torch.float32)
+        self.goal_offsets = (torch.zeros(layers) if goal_offsets is None
+                             else torch.tensor(goal_offsets, dtype=torch.float32))
+        if self.offsets.shape != (layers,) or self.goal_offsets.shape != (layers,):
+            raise ValueError(f'offsets and goal_offsets need {layers} values each')
         self.stem = nn.Conv2d(3 * layers + 2, width, STRIDE, stride=STRIDE)
         self.goal = nn.Embedding(layers, width)  # row 0 (floor, never a goal) stands for no goal
         self.enc = ResBlock(width)
@@ -70,7 +78,7 @@ class ContextDecoder(nn.Module):
         parts = ((w[:, :f], fine), (w[:, f:f + c], decoded), (w[:, f + c:f + 2 * c], nearest),
                  (w[:, -1:], obs))
         out = sum(torch.matmul(wp, x.reshape(B, x.shape[1], H * W)) for wp, x in parts)
-        out = out + self.mix.bias.view(1, c, 1)
+        out = out + (self.mix.bias + self.offsets).view(1, c, 1)
         rows = torch.nonzero(goals >= 1).flatten()
         if len(rows):
             g = goals[rows]
@@ -78,7 +86,7 @@ class ContextDecoder(nn.Module):
             goal_maps = torch.stack([likelihood[rows], decoded[rows, g]], 1).view(len(rows), 2, H * W)
             weights = torch.stack([w_like[:, g].T, w_dec[:, g].T], 2)  # (rows, c, 2)
             out = out.index_add(0, rows, torch.bmm(weights, goal_maps))
-            out[rows, g] += self.goal_bias
+            out[rows, g] += (self.goal_offsets - self.offsets)[g].view(-1, 1)
         return out.view(B, c, H, W)
 
 

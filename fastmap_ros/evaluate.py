@@ -1,8 +1,8 @@
 """`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap with
 the paper's patch decoder only (where the model has a context decoder), FastMap without
-object-aware masking, nearest-observed fill and observed-only on the same cases; plus a
-reference row that is not a method: the tokenizer's ceiling, the masked patches decoded from the
-ground truth's own tokens (what a transformer that predicts every token right would score)."""
+object-aware masking, FastMap-VQVAE, nearest-observed fill and observed-only on the same cases;
+plus reference rows that are not methods: the decoders' ceilings, the masked patches decoded from the ground
+truth's own tokens (what a transformer that predicts every token right would score)."""
 import argparse
 import json
 import os
@@ -11,7 +11,7 @@ import time
 import numpy as np
 import torch
 
-from .baselines import nearest_observed_fill, observed_only
+from .baselines import nearest_fill, nearest_observed_fill, observed_only
 from .checkpoint import DEFAULT_MODEL, PACKAGE_DIR, read_metadata
 from .data import load_floors, objmask50_cases
 from .inference import DECODE_MODES, FastMap
@@ -21,6 +21,8 @@ from .metrics import ObjMaskMetrics
 
 # trained like the default but with random masks only and no goal token (not installed with the wheel)
 ABLATION_MODEL = os.path.join(PACKAGE_DIR, 'models', 'ablation', 'fastmap_wo_obmask.safetensors')
+# the default with a 512-entry VQ-VAE tokenizer in place of the BitVAE (params/fastmap_vqvae.yaml; not installed)
+VQVAE_MODEL = os.path.join(PACKAGE_DIR, 'models', 'ablation', 'fastmap_vqvae.safetensors')
 GIBSON_MAPS = os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz')
 COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR',
            'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
@@ -33,14 +35,19 @@ def model_predictor(model: FastMap, conditional: bool):
     return run
 
 
-def token_ceiling(model: FastMap):
-    """Oracle reference (needs the truth): every patch's true token decoded by the patch table,
-    observed cells pasted back; the goal likelihood is the decoded goal layer."""
+def token_ceiling(model: FastMap, context: bool = False):
+    """Oracle reference (needs the truth): every patch's true token decoded by the patch table, then
+    (context) through the context decoder with that decode's goal layer as goal likelihood;
+    observed cells pasted back. The goal likelihood is the goal layer of the result."""
     @torch.no_grad()
     def run(layers, observed, goal, truth):
         tokens = model.tokenizer.encode(torch.as_tensor(truth[None].astype(np.float32)))
-        decoded = model.table[tokens].view(1, GRID, GRID, NUM_LAYERS, PATCH, PATCH)
-        probs = np.where(observed[None], layers, patches_to_map(decoded)[0].numpy())
+        decoded = patches_to_map(model.table[tokens].view(1, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
+        if context:
+            lay, obs = torch.from_numpy(layers[None]), torch.from_numpy(observed[None])
+            nearest = torch.from_numpy(nearest_fill(layers[None], observed[None]))
+            decoded = torch.sigmoid(model.context(decoded, lay, obs, nearest, decoded[:, goal], torch.tensor([goal])))
+        probs = np.where(observed[None], layers, decoded[0].numpy())
         return probs.astype(np.float32), probs[goal]
     return run
 
@@ -107,6 +114,8 @@ def main(argv=None):
     ap.add_argument('--model', default=DEFAULT_MODEL)
     ap.add_argument('--ablation-model', default=ABLATION_MODEL,
                     help='FastMap trained with random masks only (row skipped if the file is missing)')
+    ap.add_argument('--vqvae-model', default=VQVAE_MODEL,
+                    help='FastMap-VQVAE: a VQ-VAE tokenizer in place of the BitVAE (row skipped if missing)')
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
     ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--json', default=None, help='also write the rows as JSON here')
@@ -133,13 +142,21 @@ def main(argv=None):
         ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode)
         rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)
         rows['FastMap w/o ObMask']['size'] = _size(ablation)
+    if args.vqvae_model and os.path.exists(args.vqvae_model):
+        vqvae = FastMap(args.vqvae_model, threads=args.threads, decode=args.decode)
+        rows['FastMap-VQVAE'] = evaluate(model_predictor(vqvae, True), cases)
+        rows['FastMap-VQVAE']['size'] = _size(vqvae)
     rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
     rows['observed-only'] = evaluate(observed_only, cases)
     rows['(ceiling: true tokens)'] = evaluate(token_ceiling(model), cases, oracle=True)
     rows['(ceiling: true tokens)']['size'] = 'oracle'
+    if model.context is not None:
+        rows['(ceiling: true tokens, context decoder)'] = evaluate(token_ceiling(model, True), cases, oracle=True)
+        rows['(ceiling: true tokens, context decoder)']['size'] = 'oracle'
     print(format_table(rows))
-    print('(ceiling: true tokens) is not a method: the masked patches decoded from the ground '
-          "truth's own tokens, the best any transformer on this tokenizer can do (argmax decode).")
+    print('(ceiling: ...) rows are not methods: the masked patches decoded from the ground '
+          "truth's own tokens by the patch table (and then the context decoder), what a transformer "
+          'that predicts every token right would give these decoders.')
     if args.json:
         with open(args.json, 'w') as f:
             json.dump(rows, f, indent=1)

@@ -150,6 +150,15 @@ class FastMap:
         return out, torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
 
     @torch.no_grad()
+    def context_logits(self, layers, observed, goals, conditional: bool = True):
+        """The context decoder's per-layer logits (its offsets included) before paste-back, and the
+        goal likelihood; tensors as patch_decode. Needs a context decoder."""
+        out, gl = self.patch_decode(layers, observed, goals, conditional)
+        nearest = torch.from_numpy(nearest_fill(layers.numpy(), observed.numpy()))
+        return self.context(out, layers, observed, nearest, gl,
+                            goals if conditional else torch.full_like(goals, -1)), gl
+
+    @torch.no_grad()
     def complete_windows(self, layers, observed, goals, conditional: bool = True):
         """layers (B, 16, 224, 224) in [0, 1], observed (B, 224, 224) bool, goals (B,) layer 1..15
         or -1. Returns numpy (probs (B, 16, 224, 224) float32, goal_likelihood (B, 224, 224) float32)."""
@@ -157,11 +166,11 @@ class FastMap:
         observed = torch.as_tensor(np.asarray(observed, dtype=bool))
         goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
         B = layers.shape[0]
-        out, gl = self.patch_decode(layers, observed, goals, conditional)
         if self.context_active:
-            nearest = torch.from_numpy(nearest_fill(layers.numpy(), observed.numpy()))
-            out = torch.sigmoid(self.context(out, layers, observed, nearest, gl,
-                                             goals if conditional else torch.full_like(goals, -1)))
+            logits, gl = self.context_logits(layers, observed, goals, conditional)
+            out = torch.sigmoid(logits)
+        else:
+            out, gl = self.patch_decode(layers, observed, goals, conditional)
         # paste-back: observed cells are the input
         out = torch.where(observed.unsqueeze(1), layers, out)
         g = goals.clamp_min(1)

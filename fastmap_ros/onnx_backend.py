@@ -30,6 +30,10 @@ def _probs_graph(tokenizer, transformer):
     import torch
     import torch.nn as nn
 
+    from .tokenizer import BitVAE
+    if not isinstance(tokenizer, BitVAE):  # the backends fall back to torch on this
+        raise ValueError('the ONNX Runtime backends support the BitVAE tokenizer only')
+
     class ProbsGraph(nn.Module):
         def __init__(self):
             super().__init__()

@@ -21,6 +21,7 @@ from .data import load_floors, objmask50_cases, patch_mask_to_cells, patch_prese
 from .layers import LAYER_NAMES, NUM_LAYERS
 from .masking import draw_goal, make_mask, mask_ratio
 from .tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
+from .vq_tokenizer import VQVAE
 
 VARIANTS = ('objmask', 'random')
 
@@ -86,9 +87,9 @@ def patch_iou(tokenizer, patches, threshold=0.5):
     with torch.no_grad():
         inter = torch.zeros(NUM_LAYERS)
         union = torch.zeros(NUM_LAYERS)
+        table = tokenizer.patch_table() >= threshold  # decoding is this table, for both tokenizers
         for chunk in patches.split(2048):
-            bits = tokenizer.encode_bits(chunk).reshape(-1, tokenizer.num_bits)
-            pred = torch.sigmoid(tokenizer.decode_patches(bits)) >= threshold
+            pred = table[tokenizer.encode(chunk).flatten()]
             t = chunk > 0.5
             inter += (pred & t).sum((0, 2, 3)).float()
             union += (pred | t).sum((0, 2, 3)).float()
@@ -111,16 +112,25 @@ def train_tokenizer(cfg, train_floors, val_floors, run_dir):
     for step, bar in _steps(opt, step, total, tc['lr'], 'tokenizer'):
         patches = _patch_batch(list(training_windows(train_floors, rng, tc['batch_windows'])), rng,
                                tc['empty_keep'], tc['batch_patches'])
-        features = model.encoder(patches).reshape(-1, model.num_bits)
-        loss, bce, iou = reconstruction_loss(model.decode_patches(binarize(features)), patches)
-        loss = loss + tc['entropy_weight'] * code_entropy_loss(features, tc['entropy_temperature'])
-        # commitment (as MaskBit's lookup-free quantizer): keeps features near +-1, where the
-        # straight-through gradient is faithful
-        loss = loss + tc['commitment_weight'] * (features - torch.sign(features).detach()).pow(2).mean()
+        if isinstance(model, VQVAE):
+            features = model.features(patches)
+            codes, vq_loss, index = model.quantizer(features)
+            loss, bce, iou = reconstruction_loss(model.decode_patches(codes), patches)
+            loss = loss + vq_loss
+        else:
+            features = model.encoder(patches).reshape(-1, model.num_bits)
+            loss, bce, iou = reconstruction_loss(model.decode_patches(binarize(features)), patches)
+            loss = loss + tc['entropy_weight'] * code_entropy_loss(features, tc['entropy_temperature'])
+            # commitment (as MaskBit's lookup-free quantizer): keeps features near +-1, where the
+            # straight-through gradient is faithful
+            loss = loss + tc['commitment_weight'] * (features - torch.sign(features).detach()).pow(2).mean()
+            index = bits_to_index(features)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(bits_to_index(features))),
+        if isinstance(model, VQVAE) and step % tc.get('restart_every', 50) == 0 and step < 0.75 * total:
+            model.quantizer.restart_unused(features)
+        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(index)),
                         bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
         if step % cfg['train']['checkpoint_every'] == 0 or step == total:
             model.eval()
@@ -274,6 +284,11 @@ def train_context(cfg, init_path, train_floors, val_floors, run_dir):
     torch.manual_seed(cfg['train']['seed'])
     fastmap = FastMap(init_path, use_context=False)
     module = ContextDecoder(**cfg['context_decoder'])
+    if cc.get('from_init'):  # fine-tuning: start from the init file's context decoder (not its offsets)
+        if fastmap.context is None:
+            raise SystemExit(f'train.context.from_init: {init_path} has no context decoder')
+        module.load_state_dict(fastmap.context.state_dict())
+    fastmap.context = None
     opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
     ckpt = os.path.join(run_dir, 'context_state.pt')
     step, _ = _load_state(ckpt, {'model': module}, opt)

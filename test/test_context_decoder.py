@@ -9,6 +9,7 @@ import torch
 from fastmap_ros.baselines import nearest_fill, nearest_observed_fill
 from fastmap_ros.checkpoint import load_context_decoder, load_model, read_metadata, save_model
 from fastmap_ros.context_decoder import ContextDecoder, masked_loss
+from fastmap_ros.evaluate import token_ceiling
 from fastmap_ros.inference import FastMap
 from fastmap_ros.train import main as train_main
 from model_fixtures import TINY, make_tiny_model
@@ -114,6 +115,15 @@ def test_model_file_round_trip_with_and_without_context_decoder(tmp_path):
         assert torch.equal(a, b)
     with pytest.raises(ValueError, match='context_decoder'):
         save_model(str(tmp_path / 'bad.safetensors'), TINY, tok, tr, context=module)
+    offsets = [0.25 * i for i in range(16)]
+    fitted = {**CONTEXT, 'context_decoder': {'width': 8, 'offsets': offsets, 'goal_offsets': offsets[::-1]}}
+    save_model(path, fitted, tok, tr, context=module)
+    loaded = load_context_decoder(path, load_model(path)[0])
+    assert loaded.offsets.tolist() == offsets and loaded.goal_offsets.tolist() == offsets[::-1]
+    # a file of session 3 holds one goal offset for all layers
+    save_model(path, {**CONTEXT, 'context_decoder': {'width': 8, 'goal_bias': 4.0}}, tok, tr, context=module)
+    loaded = load_context_decoder(path, load_model(path)[0])
+    assert loaded.goal_offsets.tolist() == [4.0] * 16 and loaded.offsets.tolist() == [0.0] * 16
 
 
 def test_fastmap_with_context_decoder_keeps_observed_cells(tmp_path):
@@ -141,6 +151,30 @@ def test_fastmap_with_context_decoder_keeps_observed_cells(tmp_path):
     assert np.array_equal(gl, plain_gl)  # the goal likelihood stays the transformer's
     with_context.use_context = False  # switched off at run time: the patch decoder's output
     assert np.array_equal(with_context.complete_windows(layers, observed, [3, 5])[0], plain_probs)
+
+    # context_logits are the logits complete_windows turns into probabilities before paste-back
+    logits, _ = with_context.context_logits(torch.from_numpy(layers), torch.from_numpy(observed),
+                                            torch.tensor([3, 5]))
+    masked = ~observed[0]
+    assert np.allclose(torch.sigmoid(logits).numpy()[:, :, masked], probs[:, :, masked], atol=1e-6)
+
+
+def test_token_ceiling_through_the_context_decoder_keeps_observed_cells(tmp_path):
+    plain = make_tiny_model(tmp_path / 'plain.safetensors')
+    _, tok, tr, _ = load_model(plain)
+    path = str(tmp_path / 'context.safetensors')
+    save_model(path, CONTEXT, tok, tr, context=_trained_like(3))
+    fm = FastMap(path)
+    rng = np.random.default_rng(1)
+    truth = (rng.random((16, 224, 224)) > 0.9).astype(np.float32)
+    observed = np.zeros((224, 224), bool)
+    observed[:, 96:] = True
+    layers = truth * observed
+    patch_probs, _ = token_ceiling(fm)(layers, observed, 4, truth)
+    probs, gl = token_ceiling(fm, context=True)(layers, observed, 4, truth)
+    assert np.array_equal(probs[:, observed], truth[:, observed])
+    assert np.array_equal(gl, probs[4])
+    assert not np.allclose(probs[:, ~observed], patch_probs[:, ~observed])
 
 
 def test_train_context_stage_writes_snapshots_and_resumes(tmp_path):
@@ -173,15 +207,33 @@ def test_train_context_stage_writes_snapshots_and_resumes(tmp_path):
     with pytest.raises(SystemExit, match='--init'):
         train_main(['--config', str(tmp_path / 'ctx.yaml'), '--run-dir', str(tmp_path / 'x'),
                     '--stage', 'context'] + common)
+    # fine-tuning: from the trained file's decoder
+    tuning = 'lr: 0.000001, from_init: true'
+    (tmp_path / 'ft.yaml').write_text((tmp_path / 'ctx.yaml').read_text().replace('lr: 0.001', tuning))
+    ft = ['--config', str(tmp_path / 'ft.yaml'), '--stage', 'context'] + common
+    train_main(ft + ['--run-dir', str(tmp_path / 'ft'), '--init', out])
+    tuned = load_context_decoder(str(tmp_path / 'ft' / 'fastmap_context.safetensors'), cfg)
+    assert torch.allclose(tuned.head.weight, trained.head.weight, atol=1e-4)  # 4 steps at lr 1e-6
+    with pytest.raises(SystemExit, match='no context decoder'):
+        train_main(ft + ['--run-dir', str(tmp_path / 'ft2'), '--init', start])
 
 
-def test_goal_offset_moves_only_the_goal_layer_of_cases_with_a_goal():
+def test_offsets_move_their_layer_and_goal_offsets_the_goal_layer_of_cases_with_a_goal():
     module = _trained_like(3)
     inputs = _inputs()  # goals 3 and none
     base = module(*inputs)
-    module.goal_bias = 1.5
-    shifted = module(*inputs)
-    diff = shifted - base
-    assert torch.allclose(diff[0, 3], torch.full_like(diff[0, 3], 1.5))
-    diff[0, 3] = 0
-    assert torch.equal(diff, torch.zeros_like(diff))
+    module.offsets[3] = 0.5
+    module.offsets[5] = -2.0
+    module.goal_offsets[3] = 1.5
+    module.goal_offsets[5] = 4.0  # no case has goal 5: never applied
+    diff = module(*inputs) - base
+    expect = torch.zeros_like(diff)
+    expect[:, 5] = -2.0
+    expect[0, 3] = 1.5  # case 0's goal layer: the goal offset instead of the layer's offset
+    expect[1, 3] = 0.5
+    assert torch.allclose(diff, expect, atol=1e-5)
+
+
+def test_offsets_need_one_value_per_layer():
+    with pytest.raises(ValueError, match='16 values'):
+        ContextDecoder(width=8, offsets=[0.0] * 15)

@@ -61,12 +61,16 @@ def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
     model = make_tiny_model(tmp_path / 'tiny.safetensors')
     r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'eval', '--maps', str(tmp_path / 'maps.npz'),
                         '--floors', 'all', '--cases', '4', '--model', model, '--ablation-model', '',
+                        '--vqvae-model', model,
                         '--threads', '1', '--json', str(tmp_path / 'rows.json')],
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     import json
     rows = json.load(open(tmp_path / 'rows.json'))
-    assert set(rows) == {'FastMap', 'nearest-observed fill', 'observed-only', '(ceiling: true tokens)'}
+    # (the VQ-VAE row's wiring, with the same tiny model file)
+    assert set(rows) == {'FastMap', 'FastMap-VQVAE', 'nearest-observed fill', 'observed-only',
+                         '(ceiling: true tokens)'}
+    assert rows['FastMap-VQVAE']['mIoU_masked'] == rows['FastMap']['mIoU_masked']
     assert rows['observed-only']['mIoU_masked'] == 0.0
     assert all(rows[k]['cases'] == 4 for k in rows)
     for name in rows:

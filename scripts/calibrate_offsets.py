@@ -1,0 +1,146 @@
+#!/usr/bin/env python3
+"""Fit the context decoder's per-layer logit offsets on objmask50 tuning cases of the held-out
+floors (seed 1 by default, not the seed-0 cases the README reports) and write a model file that
+carries them.
+
+    .venv/bin/python scripts/calibrate_offsets.py runs/context/fastmap_context_step2800.safetensors \\
+        --output fastmap_ros/models/fastmap_default.safetensors --cases 400
+
+Each layer c gets two offsets (ContextDecoder.offsets / goal_offsets): one for cases whose goal is
+c, one for all other cases. An offset moves only that layer's 0.5 threshold. The two pull apart:
+mIoU_masked pools each layer over all cases, so a guessed goal object that is not there adds to
+the union of its layer, while sSR and the robot want that guess. The fit maximises
+mIoU_masked + lam * sSR on the tuning cases, layer by layer over a grid of offsets (both terms
+are sums over layers once the offsets are fixed), for a sweep of lam. The rule: the highest
+mIoU_masked among those with sSR >= --min-ssr and goal precision within 1 m not below the patch
+decoder's (the same model without the context decoder) on the same cases. The default --min-ssr
+of 52 is the issue's 46 plus a margin for floors the offsets were not fitted on. The model is
+then evaluated with the picked offsets through FastMap, the path every tool uses.
+"""
+import argparse
+import os
+import sys
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+from fastmap_ros.checkpoint import load_context_decoder, load_model, save_model  # noqa: E402
+from fastmap_ros.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
+                                  TUNING_COLUMNS, tuning_row)
+from fastmap_ros.inference import FastMap  # noqa: E402
+from fastmap_ros.layers import NUM_LAYERS  # noqa: E402
+from fastmap_ros.metrics import near  # noqa: E402
+
+GRID = np.arange(-6.0, 8.01, 1.0)
+LAMBDAS = np.linspace(0.0, 1.0, 201)
+
+
+class OffsetStats:
+    """Masked intersections and unions per (goal case or not, grid offset, layer), and per case
+    the goal layer's hit, predicted cells and predicted cells within 1 m per grid offset."""
+
+    def __init__(self):
+        shape = (2, len(GRID), NUM_LAYERS)
+        self.inter, self.union = np.zeros(shape), np.zeros(shape)
+        self.goals, self.hits, self.pred, self.close = [], [], [], []
+
+    def add(self, logits: np.ndarray, truth: np.ndarray, observed: np.ndarray, goal: int):
+        masked = ~observed
+        is_goal = np.arange(NUM_LAYERS) == goal
+        for j, offset in enumerate(GRID):
+            p = (logits + offset) >= 0
+            inter = (p & truth & masked).sum((1, 2))
+            union = ((p | truth) & masked).sum((1, 2))
+            for k, rows in ((0, ~is_goal), (1, is_goal)):
+                self.inter[k, j, rows] += inter[rows]
+                self.union[k, j, rows] += union[rows]
+        pred = ((logits[goal][None] + GRID[:, None, None]) >= 0) & masked
+        self.goals.append(goal)
+        self.hits.append((pred & truth[goal]).any((1, 2)))
+        self.pred.append(pred.sum((1, 2)))
+        self.close.append((pred & near(truth[goal])).sum((1, 2)))
+
+    def scores(self, other: np.ndarray, goal: np.ndarray):
+        """Grid indices per layer -> (mIoU_masked, sSR, goal precision within 1 m), in percent."""
+        layer = np.arange(NUM_LAYERS)
+        inter = self.inter[0, other, layer] + self.inter[1, goal, layer]
+        union = self.union[0, other, layer] + self.union[1, goal, layer]
+        keep = union > 0
+        rows = np.arange(len(self.goals))
+        picked = goal[np.array(self.goals)]
+        pred = np.array(self.pred)[rows, picked].sum()
+        return (100 * (inter[keep] / union[keep]).mean(), 100 * np.array(self.hits)[rows, picked].mean(),
+                100 * np.array(self.close)[rows, picked].sum() / pred if pred else 0.0)
+
+    def best(self, lam: float):
+        """Per layer, the (other, goal) grid indices that maximise IoU / layers + lam * sSR share."""
+        n = len(self.goals)
+        goals = np.array(self.goals)
+        hits = np.array(self.hits)
+        live = max(1, int((self.union.sum((0, 1)) > 0).sum()))
+        other, goal = np.zeros(NUM_LAYERS, int), np.zeros(NUM_LAYERS, int)
+        for c in range(NUM_LAYERS):
+            inter = self.inter[0, :, c][:, None] + self.inter[1, :, c][None]
+            union = self.union[0, :, c][:, None] + self.union[1, :, c][None]
+            iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+            score = iou / live + lam * hits[goals == c].sum(0)[None] / n
+            # ties: the offsets nearest zero
+            score -= 1e-9 * (np.abs(GRID)[:, None] + np.abs(GRID)[None])
+            other[c], goal[c] = np.unravel_index(int(np.argmax(score)), score.shape)
+        return other, goal
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('model', help='a model file with a context decoder')
+    ap.add_argument('--output', required=True)
+    ap.add_argument("--min-ssr", type=float, default=55.0)
+    add_tuning_args(ap)
+    args = ap.parse_args(argv)
+    model = FastMap(args.model, threads=args.threads)
+    if model.context is None:
+        raise SystemExit(f'{args.model} has no context decoder')
+    val, cases = tuning_cases(args, args.model)
+    print(f'{len(cases)} tuning cases from {val} (seed {args.seed}); columns: {", ".join(TUNING_COLUMNS)}')
+    model.use_context = False
+    ref = evaluate(model_predictor(model, True), cases)
+    print(tuning_row('patch decoder', ref), flush=True)
+    model.use_context = True
+    model.context.offsets.zero_()
+    model.context.goal_offsets.zero_()
+    stats = OffsetStats()
+    for c in cases:
+        logits, _ = model.context_logits(torch.from_numpy(c.layers.astype(np.float32))[None],
+                                         torch.from_numpy(c.observed)[None], torch.tensor([c.goal]))
+        stats.add(logits[0].numpy(), c.truth.astype(bool), c.observed, c.goal)
+    zero = int(np.argmin(np.abs(GRID)))
+    print('no offsets: mIoU_masked %.2f, sSR %.2f, goal precision %.2f'
+          % stats.scores(np.full(NUM_LAYERS, zero), np.full(NUM_LAYERS, zero)))
+    fits = []
+    for lam in LAMBDAS:
+        other, goal = stats.best(lam)
+        fits.append((lam, other, goal) + stats.scores(other, goal))
+    ok = [f for f in fits if f[4] >= args.min_ssr and f[5] >= ref['goal_precision_1m']]
+    if not ok:
+        raise SystemExit(f'no offsets reach sSR {args.min_ssr} with goal precision >= {ref["goal_precision_1m"]:.2f}')
+    lam, other, goal, miou, ssr, prec = max(ok, key=lambda f: (f[3], -f[0]))
+    print(f'pick: lam {lam:.3f}: mIoU_masked {miou:.2f}, sSR {ssr:.2f}, goal precision {prec:.2f}')
+    offsets, goal_offsets = GRID[other].tolist(), GRID[goal].tolist()
+    print(f'offsets {offsets}\ngoal offsets {goal_offsets}')
+    model.context.offsets[:] = torch.tensor(offsets)
+    model.context.goal_offsets[:] = torch.tensor(goal_offsets)
+    print(tuning_row('context decoder, fitted offsets', evaluate(model_predictor(model, True), cases)))
+    cfg, tokenizer, transformer, info = load_model(args.model)
+    fitted = {k: v for k, v in cfg['context_decoder'].items() if k != 'goal_bias'}
+    cfg['context_decoder'] = {**fitted, 'offsets': offsets, 'goal_offsets': goal_offsets}
+    info = {k: v for k, v in info.items() if k != 'goal_offset_fitted_on'}
+    info['offsets_fitted_on'] = f'{len(cases)} objmask50 cases of {val}, seed {args.seed}'
+    save_model(args.output, cfg, tokenizer, transformer, info, context=load_context_decoder(args.model, cfg))
+    print(f'wrote {args.output}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
