@@ -1,4 +1,6 @@
 """The VQ-VAE tokenizer of the FastMap-VQVAE comparison: shapes, the table, code restarts, training."""
+import logging
+
 import numpy as np
 import pytest
 import torch
@@ -51,7 +53,7 @@ def test_config_kind_selects_the_tokenizer():
         build_tokenizer(cfg)
 
 
-def test_train_vq_model_file_completes_maps(tmp_path):
+def test_train_vq_model_file_completes_maps(tmp_path, caplog):
     _write_floors(tmp_path)
     (tmp_path / 'vq.yaml').write_text('base: tiny.yaml\ntokenizer: {kind: vq, code_dim: 8}\n'
                                       'train:\n  tokenizer: {restart_every: 2}\n')
@@ -68,3 +70,7 @@ def test_train_vq_model_file_completes_maps(tmp_path):
     probs, gl = fm.complete_windows(layers, observed, [3])
     assert probs.shape == (1, 16, 224, 224) and gl.shape == (1, 224, 224)
     assert np.array_equal(probs[0][:, observed[0]], layers[0][:, observed[0]])
+    # the ONNX Runtime backends export the BitVAE only: a VQ-VAE model stays on torch, with a warning
+    with caplog.at_level(logging.WARNING):
+        assert FastMap(path, backend='onnx').backend == 'torch'
+    assert 'BitVAE tokenizer only' in caplog.text
