@@ -1,8 +1,8 @@
 """`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap with
 the paper's patch decoder only (where the model has a context decoder), FastMap without
 object-aware masking, FastMap-VQVAE, nearest-observed fill and observed-only on the same cases;
-plus reference rows that are not methods: the decoders' ceilings, the masked patches decoded from the ground
-truth's own tokens (what a transformer that predicts every token right would score)."""
+plus reference rows that are not methods: the decoders' ceilings, the masked patches decoded from
+the ground truth's own tokens (what a transformer that predicts every token right would score)."""
 import argparse
 import json
 import os

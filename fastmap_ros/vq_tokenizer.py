@@ -85,7 +85,4 @@ class VQVAE(nn.Module):
     @torch.no_grad()
     def patch_table(self) -> torch.Tensor:
         """Decoded probability of every code: (2^b, C, 16, 16), as BitVAE.patch_table."""
-        return torch.sigmoid(self.decode_patches(self.codebook_vectors()))
-
-    def codebook_vectors(self) -> torch.Tensor:
-        return self.quantizer.codebook.weight
+        return torch.sigmoid(self.decode_patches(self.quantizer.codebook.weight))

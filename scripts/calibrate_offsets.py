@@ -14,8 +14,9 @@ mIoU_masked + lam * sSR on the tuning cases, layer by layer over a grid of offse
 are sums over layers once the offsets are fixed), for a sweep of lam. The rule: the highest
 mIoU_masked among those with sSR >= --min-ssr and goal precision within 1 m not below the patch
 decoder's (the same model without the context decoder) on the same cases. The default --min-ssr
-of 52 is the issue's 46 plus a margin for floors the offsets were not fitted on. The model is
-then evaluated with the picked offsets through FastMap, the path every tool uses.
+of 55 is the issue's 46 plus a margin for floors the offsets were not fitted on (the README says
+how it was chosen). The model is then evaluated with the picked offsets through FastMap, the path
+every tool uses.
 """
 import argparse
 import os
@@ -96,7 +97,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('model', help='a model file with a context decoder')
     ap.add_argument('--output', required=True)
-    ap.add_argument("--min-ssr", type=float, default=55.0)
+    ap.add_argument('--min-ssr', type=float, default=55.0)
     add_tuning_args(ap)
     args = ap.parse_args(argv)
     model = FastMap(args.model, threads=args.threads)
