@@ -4,8 +4,8 @@ Nothing is loaded with pickle."""
 import json
 import os
 
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
 
 from .config import DEFAULTS, _merge
 from .context_decoder import ContextDecoder
@@ -54,7 +54,6 @@ def save_model(path: str, cfg: dict, tokenizer, transformer: MaskTransformer, in
 
 
 def read_metadata(path: str) -> dict:
-    from safetensors import safe_open
     with safe_open(path, framework='pt') as f:
         return f.metadata() or {}
 
@@ -68,18 +67,23 @@ def _load_state(module, state: dict, path: str, part: str):
     module.eval()
 
 
+def _read_part(path: str, part: str) -> dict:
+    """The tensors of one part of a model file (tokenizer, transformer, context), prefix removed:
+    each loader reads only its own part of the file."""
+    prefix = part + '.'
+    with safe_open(path, framework='pt') as f:
+        return {k[len(prefix):]: f.get_tensor(k) for k in f.keys() if k.startswith(prefix)}
+
+
 def load_context_decoder(path: str, cfg: dict):
     """The model file's context decoder (eval mode), or None where its config has none."""
     if 'context_decoder' not in cfg:
         return None
-    from safetensors import safe_open
     kw = dict(cfg['context_decoder'])
     if 'goal_bias' in kw:  # files of session 3: one offset for every goal layer
         kw['goal_offsets'] = [float(kw.pop('goal_bias'))] * kw.get('layers', NUM_LAYERS)
     module = ContextDecoder(**kw)
-    with safe_open(path, framework='pt') as f:
-        state = {k[len('context.'):]: f.get_tensor(k) for k in f.keys() if k.startswith('context.')}
-    _load_state(module, state, path, 'context')
+    _load_state(module, _read_part(path, 'context'), path, 'context')
     return module
 
 
@@ -90,14 +94,13 @@ def load_model(path: str = None):
         raise ModelFileError(f'model file {path} does not exist')
     try:
         meta = read_metadata(path)
-        tensors = load_file(path)
+        parts = {part: _read_part(path, part) for part in ('tokenizer', 'transformer')}
     except (SafetensorError, OSError, ValueError) as e:
         raise ModelFileError(f'model file {path} is not a readable safetensors file: {e}') from None
     if meta.get('format') != 'fastmap/1' or 'config' not in meta:
         raise ModelFileError(f'model file {path} has no fastmap/1 metadata (config missing)')
     cfg = _merge(DEFAULTS, json.loads(meta['config']))
     tokenizer, transformer = build_tokenizer(cfg), build_transformer(cfg)
-    for prefix, module in (('tokenizer.', tokenizer), ('transformer.', transformer)):
-        state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
-        _load_state(module, state, path, prefix[:-1])
+    for part, module in (('tokenizer', tokenizer), ('transformer', transformer)):
+        _load_state(module, parts[part], path, part)
     return cfg, tokenizer, transformer, json.loads(meta.get('info', '{}'))
