@@ -244,14 +244,24 @@ def is_prepared(model_path: str, backend: str, threads: int) -> bool:
         return False
 
 
+def package_child(module: str, *args) -> tuple:
+    """-> (argv, env) that run `python -m module args` on this very fastmap_ros package: -P keeps
+    the child's working directory off sys.path (a source tree there must not shadow an installed
+    package) and PYTHONPATH leads to the folder this package was imported from."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    path = os.environ.get('PYTHONPATH')
+    env = dict(os.environ, PYTHONPATH=root + (os.pathsep + path if path else ''))
+    return [sys.executable, '-P', '-m', module, *args], env
+
+
 def prepare(model_path: str, backend: str, threads: int, timeout: float = 600.0,
             started=None) -> bool:
     """Make the exports (and auto's decision) of a backend in a child process. -> success.
     started(proc): called with the child's Popen (to kill it when the caller stops first)."""
-    cmd = [sys.executable, '-m', 'fastmap_ros.backends', model_path, '--backend', backend,
-           '--threads', str(threads)]
+    cmd, env = package_child('fastmap_ros.backends', model_path, '--backend', backend,
+                             '--threads', str(threads))
     try:
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     except OSError as e:
         log.warning('fastmap: preparing backend %s failed: %s', backend, e)
         return False

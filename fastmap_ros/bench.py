@@ -96,8 +96,9 @@ def worker(job: dict) -> int:
 def spawn(job: dict, timeout: float = 3600) -> dict:
     """Run one worker; -> its result, plus 'startup_s' (spawn to ready) for run jobs."""
     t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, '-m', 'fastmap_ros.bench', '--worker', json.dumps(job)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    from .backends import package_child
+    cmd, env = package_child('fastmap_ros.bench', '--worker', json.dumps(job))
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     startup, last = None, ''
     for line in proc.stdout:
         if line.strip() == READY and startup is None:

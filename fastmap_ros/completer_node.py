@@ -12,6 +12,11 @@ in one worker thread: callbacks only hand maps over (latest wins; a replaced map
 Spin the node with make_executor() (a SingleThreadedExecutor): rclpy's MultiThreadedExecutor delayed
 the delivery of 224 x 224 maps by 2 to 740 ms (median 50) on 2 cores, the single-threaded one by
 about 1 ms. The service is a coroutine that awaits the worker, so it never blocks the executor.
+It and the worker's wake-up guard condition live in a reentrant callback group of their own: a
+pending coroutine holds its callback group, and rclpy's executor leaves every entity of a held
+mutually exclusive group out of its wait set, so in the node's default group a waiting service call
+would hide the map subscriptions, the timer and the wake-up itself, and the executor would wait
+for good.
 """
 import dataclasses
 import json
@@ -27,6 +32,7 @@ from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
+from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.logging import get_logger
 from rclpy.node import Node
@@ -191,10 +197,14 @@ class CompleterNode(Node):
                                          lambda msg, i=index: self._on_layer(i, msg), input_qos)
         self._goal_topic = p['goal_topic']
         self.create_subscription(String, p['goal_topic'], self._on_goal, 10)
-        self.create_service(GetMap, self._out('complete'), self._on_complete)
+        # a group of their own (see the module's docstring): calls wait for the worker while maps,
+        # goals and the timer go on in the default group; several calls may wait at once
+        service_group = ReentrantCallbackGroup()
+        self.create_service(GetMap, self._out('complete'), self._on_complete,
+                            callback_group=service_group)
         # the worker triggers this after answering service calls: it wakes the executor, which
         # then resumes the waiting _on_complete coroutines
-        self._wake = self.create_guard_condition(lambda: None)
+        self._wake = self.create_guard_condition(lambda: None, callback_group=service_group)
         self.create_timer(1.0, self.publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
