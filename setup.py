@@ -8,7 +8,7 @@ setup(
     name=package_name,
     version='0.1.0',
     packages=find_packages(exclude=['test']),
-    package_data={'fastmap_ros': ['models/*.safetensors']},
+    package_data={'fastmap_ros': ['model/weights/*.safetensors']},
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -26,8 +26,8 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'completer = fastmap_ros.completer_node:main',
-            'bag_complete = fastmap_ros.bag_complete:main',
+            'completer = fastmap_ros.ros.completer_node:main',
+            'bag_complete = fastmap_ros.offline.bag_complete:main',
         ],
     },
 )

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerate the small recordings in bags/ from procedural maps (fastmap_ros.synthetic_maps).
+"""Regenerate the small recordings in bags/ from procedural maps (fastmap_ros.model.synthetic_maps).
 
     python bags/make_bags.py [--out bags]
 
@@ -28,11 +28,11 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import get_typestore, Stores
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-from fastmap_ros.layers import LAYER_NAMES  # noqa: E402
-from fastmap_ros.pipeline import layer_topics  # noqa: E402
-from fastmap_ros.synthetic_maps import (explore_sequence, partial_labels,  # noqa: E402
-                                        partial_layer_percent)
-from fastmap_ros.bag_io import empty_grid  # noqa: E402
+from fastmap_ros.model.layers import LAYER_NAMES  # noqa: E402
+from fastmap_ros.completion.topics import layer_topics  # noqa: E402
+from fastmap_ros.model.synthetic_maps import (explore_sequence, partial_labels,  # noqa: E402
+                                              partial_layer_percent)
+from fastmap_ros.offline.bag_io import empty_grid  # noqa: E402
 from msg_adapters import fill_grid, GridInfo  # noqa: E402
 
 TS = get_typestore(Stores.ROS2_JAZZY)

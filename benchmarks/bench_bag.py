@@ -23,12 +23,14 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / 'test'))
 sys.path.insert(0, str(ROOT))
 
-from fastmap_ros import bag_complete  # noqa: E402
-from fastmap_ros.bag_io import deserialize, GRID_TYPE, InputBag  # noqa: E402
-from fastmap_ros.inference import FastMap  # noqa: E402
-from fastmap_ros.pipeline import MapCompleter  # noqa: E402
+from fastmap_ros.offline import bag_complete  # noqa: E402
+from fastmap_ros.offline.bag_io import deserialize, GRID_TYPE, InputBag  # noqa: E402
+from fastmap_ros.runtime.inference import FastMap  # noqa: E402
+from fastmap_ros.completion.completer import MapCompleter  # noqa: E402
+from node_replay import replay_through_node  # noqa: E402
 
 
 def load_make_bags():
@@ -81,9 +83,9 @@ def bench_tool(model, bag: Path, out_dir: Path, batch: int, threads, repeat: int
 
 def bench_node(model, bag: Path, threads) -> tuple:
     """(seconds, maps) for the node to complete every map of the bag, fed one map at a time."""
-    from fastmap_ros.demo import read_rows
-    played, seconds = bag_complete.replay_through_node(model, read_rows(bag), '/benchbag',
-                                                       threads or 2, 120.0, warmup=2)
+    from fastmap_ros.tools.bag_player import read_rows
+    played, seconds = replay_through_node(model, read_rows(bag), '/benchbag',
+                                          threads or 2, 120.0, warmup=2)
     return seconds, len(played)
 
 

@@ -6,9 +6,9 @@
                                    [--model PATH] [--backend B] [--domain-id N]
                                    [--configs MODEL:BACKEND ...]
 
-Starts `python -m fastmap_ros.completer_node --ros-args -p threads:=N` as a child process, in a ROS
+Starts `python -m fastmap_ros.ros.completer_node --ros-args -p threads:=N` as a child process, in a ROS
 domain of its own restricted to this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). For each
---size it publishes synthetic label maps of size x size cells at 5 cm (fastmap_ros.synthetic_maps,
+--size it publishes synthetic label maps of size x size cells at 5 cm (fastmap_ros.model.synthetic_maps,
 a different map each time) on /fastmap/semantic_map at --rate Hz for --duration s, receives
 /fastmap/completed_map and /diagnostics, and prints markdown tables:
 - per size: maps published / completed / dropped (the node's maps_dropped, and by stamp: published
@@ -53,8 +53,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from fastmap_ros.bench import _cpu_name, _fmt  # noqa: E402
-from fastmap_ros.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
+from fastmap_ros.tools.bench import _cpu_name, _fmt  # noqa: E402
+from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
 from msg_adapters import fill_grid, GridInfo  # noqa: E402
 
 SHM_PROFILE = ROOT / 'params' / 'fastdds_shm.xml'
@@ -195,7 +195,7 @@ class Client:
 
 
 def start_node(args, env, log_path, model='', backend='torch', params=()):
-    cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args',
+    cmd = [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args',
            '-p', f'threads:={args.threads}', '-p', f'backend:={backend}']
     for param in params:
         cmd += ['-p', param]
@@ -266,7 +266,7 @@ def stage_split(sizes, args):
     the model loaded in the main thread, timed in a thread of its own, as the node does. (On a
     loaded 2-core machine, torch with 2 OpenMP threads ran a 224 window several times slower, its
     threads spinning, when run in the thread that loaded the model.)"""
-    from fastmap_ros.inference import FastMap
+    from fastmap_ros.runtime.inference import FastMap
     model = FastMap(args.model or None, threads=args.threads)
     result = {}
     worker = threading.Thread(target=lambda: result.update(_stage_split(model, sizes, args)))
@@ -277,9 +277,9 @@ def stage_split(sizes, args):
 
 def _stage_split(model, sizes, args):
     import torch
-    from fastmap_ros.goals import parse_goal
-    from fastmap_ros.layers import WINDOW
-    from fastmap_ros.tiling import window_starts
+    from fastmap_ros.completion.goals import parse_goal
+    from fastmap_ros.model.layers import WINDOW
+    from fastmap_ros.runtime.tiling import window_starts
     from msg_adapters import grid_values, labels_to_layers
     goal = (parse_goal(args.goal, model.layer_names) or [-1])[0]
     out = {}
@@ -341,8 +341,8 @@ def stop_under_load(client, proc, size, args):
 
 def vitb_model(threads) -> str:
     """The ViT-B (random weights) model file of `python -m fastmap_ros bench`, made if missing."""
-    from fastmap_ros.backends import user_cache_dir
-    from fastmap_ros.bench import work_prepare
+    from fastmap_ros.runtime.backends import user_cache_dir
+    from fastmap_ros.tools.bench import work_prepare
     path = os.path.join(user_cache_dir(), 'bench', 'fastmap_vitb_random_seed0.safetensors')
     if not os.path.isfile(path):
         work_prepare({'model': path, 'config': str(ROOT / 'params' / 'fastmap_vitb.yaml'),

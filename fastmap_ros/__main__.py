@@ -3,12 +3,12 @@ import importlib
 import sys
 
 COMMANDS = {
-    'train': 'fastmap_ros.train',
-    'predict': 'fastmap_ros.predict',
-    'eval': 'fastmap_ros.evaluate',
-    'demo': 'fastmap_ros.demo',
-    'bag': 'fastmap_ros.bag_complete',
-    'bench': 'fastmap_ros.bench',
+    'train': 'fastmap_ros.training.train',
+    'predict': 'fastmap_ros.tools.predict',
+    'eval': 'fastmap_ros.training.evaluate',
+    'demo': 'fastmap_ros.tools.demo',
+    'bag': 'fastmap_ros.offline.bag_complete',
+    'bench': 'fastmap_ros.tools.bench',
 }
 
 

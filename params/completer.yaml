@@ -1,24 +1,47 @@
-# Parameters of the `completer` node (fastmap_ros.completer_node), with their defaults.
-#   $VIRTUAL_ENV/lib/fastmap_ros/completer --ros-args --params-file params/completer.yaml
-# (ros2 run fastmap_ros completer --ros-args --params-file ...). Everything here is optional.
+# Parameters of the `completer` node with their defaults, generated from fastmap_ros/settings.py
+# (python -m fastmap_ros.settings > params/completer.yaml). Everything here is optional:
+#   ros2 run fastmap_ros completer --ros-args --params-file params/completer.yaml
 completer:
   ros__parameters:
-    model_path: ''                 # FastMap .safetensors; '' = the shipped default model
-    threads: 2                     # CPU threads for inference (1..64)
-    backend: auto                  # torch | onnx | onnx-int8 | auto (fastest passing the accuracy gate;
-                                   # an export not cached yet is made in the background, on torch meanwhile)
-    input_format: labels           # labels: one label grid on input_topic
-                                   # layers: one 0..100 grid per layer on input_topic/<layer>
-    input_topic: /fastmap/semantic_map
-    goal_topic: /fastmap/goal      # std_msgs/String: "chair", "bed, toilet", "" = no goal
-    output_prefix: /fastmap        # completed_map, goal_likelihood, layers, complete (service)
-    input_durability: volatile     # or transient_local for latched map publishers
-    context_decoder: false         # true: masked cells through the model's context decoder (about 2x the
-                                   # masked-cell IoU, ~27 ms more per window); false: the paper's patch
-                                   # decoder, the real-time default (settable at runtime)
-    publish_layers: false          # also publish completed_map/<layer> (0..100 percent)
-    window_overlap: 0.25           # overlap share of neighbouring 224 x 224 windows (0..0.75)
-    likelihood_smoothing: 0.0      # Gaussian sigma in cells on unobserved likelihood (0..20)
-    goal: ''                       # initial goal
-    max_cells: 2000000             # largest accepted map, width * height, also after resampling to 5 cm (~1 kB memory per cell)
+    # FastMap model (.safetensors); empty: the shipped default.
+    model_path: ""
+    # CPU threads for inference. Range 1..64.
+    threads: 2
+    # Inference backend: torch, onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or auto (fastest
+    # that passes the accuracy gate). An ONNX export not cached yet is made in a child process (the
+    # node runs on torch meanwhile) and cached beside the model. One of: auto, torch, onnx, onnx-int8.
+    backend: "auto"
+    # true: decode masked cells with the model file's context decoder, which also sees the observed
+    # cells around each patch and their nearest fill (no effect with a model that has none); false:
+    # the tokenizer's patch decoder only, as in the paper. Settable at runtime.
+    context_decoder: true
+    # labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one 0..100
+    # percent grid per layer on input_topic/<layer>. One of: labels, layers.
+    input_format: "labels"
+    # Input map topic (or the layer topics' prefix).
+    input_topic: "/fastmap/semantic_map"
+    # std_msgs/String goal category names.
+    goal_topic: "/fastmap/goal"
+    # Prefix of the output topics and the service.
+    output_prefix: "/fastmap"
+    # Input QoS durability: volatile, or transient_local for latched map publishers. One of: volatile,
+    # transient_local.
+    input_durability: "volatile"
+    # Also publish completed_map/<layer> percent grids.
+    publish_layers: false
+    # Share of overlap between neighbouring 224 x 224 model windows. Range 0.0..0.75. Settable at
+    # runtime.
+    window_overlap: 0.25
+    # Gaussian sigma (cells) applied to the goal likelihood in unobserved space; 0 = off. Range
+    # 0.0..20.0. Settable at runtime.
+    likelihood_smoothing: 0.0
+    # Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime changes the
+    # goal like a goal_topic message (the latest of the two wins). Settable at runtime.
+    goal: ""
+    # Largest input map (width * height cells) accepted, also once resampled to the model's 5 cm cells
+    # (about 1 kB of memory per cell was measured). Range 1..2147483647.
+    max_cells: 2000000
+    # Layer sets (input_format layers) waiting for their remaining layers; older ones are given up.
+    # Range 1..1024.
+    max_partial_sets: 8
     # layer_names: [floor, chair, ...]   # default: the model's 16 layer names

@@ -27,12 +27,12 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from fastmap_ros.checkpoint import load_context_decoder, load_model, save_model  # noqa: E402
-from fastmap_ros.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
-                                  TUNING_COLUMNS, tuning_row)
-from fastmap_ros.inference import FastMap  # noqa: E402
-from fastmap_ros.layers import NUM_LAYERS  # noqa: E402
-from fastmap_ros.metrics import near  # noqa: E402
+from fastmap_ros.model.checkpoint import load_context_decoder, load_model, save_model  # noqa: E402
+from fastmap_ros.training.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
+                                           TUNING_COLUMNS, tuning_row)
+from fastmap_ros.runtime.inference import FastMap  # noqa: E402
+from fastmap_ros.model.layers import NUM_LAYERS  # noqa: E402
+from fastmap_ros.training.metrics import near  # noqa: E402
 
 GRID = np.arange(-6.0, 8.01, 1.0)
 LAMBDAS = np.linspace(0.0, 1.0, 201)

@@ -17,9 +17,9 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from fastmap_ros.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
-                                  TUNING_COLUMNS, tuning_row)
-from fastmap_ros.inference import FastMap  # noqa: E402
+from fastmap_ros.training.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
+                                           TUNING_COLUMNS, tuning_row)
+from fastmap_ros.runtime.inference import FastMap  # noqa: E402
 
 
 def _step(path):

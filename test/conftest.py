@@ -30,7 +30,7 @@ def make_bags():
 @pytest.fixture(scope='session')
 def model():
     """The shipped model, loaded once, on one thread (a model trains beside the tests)."""
-    from fastmap_ros.inference import FastMap
+    from fastmap_ros.runtime.inference import FastMap
     return FastMap(threads=1)
 
 

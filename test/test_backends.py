@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros import backends, onnx_backend
-from fastmap_ros.backends import gate_inputs
-from fastmap_ros.inference import FastMap
+from fastmap_ros.runtime import backends, onnx_backend
+from fastmap_ros.runtime.backends import gate_inputs
+from fastmap_ros.runtime.inference import FastMap
 from model_fixtures import make_tiny_model
 
 

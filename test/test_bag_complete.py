@@ -1,4 +1,4 @@
-"""Offline bag completion (fastmap_ros.bag_complete): outputs equal MapCompleter's for the same map
+"""Offline bag completion (fastmap_ros.offline.bag_complete): outputs equal MapCompleter's for the same map
 and goal, whatever the batch size; IN is copied unchanged; OUT appears only when complete."""
 import os
 import shutil
@@ -13,13 +13,16 @@ from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, Q
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 
-from fastmap_ros import bag_complete
-from fastmap_ros.bag_io import deserialize, empty_grid, GRID_TYPE, serialize, STRING_TYPE
-from fastmap_ros.goals import parse_goal
-from fastmap_ros.inference import FastMap
-from fastmap_ros.pipeline import layer_topics, MapCompleter
-from fastmap_ros.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.offline import bag_complete
+from fastmap_ros.offline.bag_io import deserialize, empty_grid, GRID_TYPE, serialize, STRING_TYPE
+from fastmap_ros.completion.goals import parse_goal
+from fastmap_ros.runtime.inference import FastMap
+from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.completion.topics import layer_topics
+from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.offline.batching import BatchCompleter
 from model_fixtures import make_tiny_model
+from node_replay import replay_through_node
 from msg_adapters import grid_info, grid_values, GridInfo
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -40,7 +43,7 @@ def completer(tiny_path):
 
 def run(tiny_path, capsys, *args):
     rc = bag_complete.main([str(a) for a in args]
-                           + ['--model', tiny_path, '--threads', '1', '--no-progress'])
+                           + ['--model', tiny_path, '--threads', '1', '--backend', 'torch', '--no-progress'])
     out, err = capsys.readouterr()
     return rc, out, err
 
@@ -179,7 +182,7 @@ def test_batch_completer_equals_single_calls(completer):
     goals = [(1,), (), (2, 5), (4,), ()]
     infos = [GridInfo(m.shape[1], m.shape[0], 0.05 if k != 2 else 0.04) for k, m in enumerate(maps)]
     single = [completer.complete_labels(m, info, g) for m, info, g in zip(maps, infos, goals)]
-    with bag_complete.BatchCompleter(completer, batch=4, max_windows=3) as batcher:
+    with BatchCompleter(completer, batch=4, max_windows=3) as batcher:
         jobs = [lambda c, m=m, info=info, g=g: c.complete_labels(m, info, g)
                 for m, info, g in zip(maps, infos, goals)]
         jobs.append(lambda c: c.complete_labels(np.full((4, 4), 99, np.int8), GridInfo(4, 4, 0.05)))
@@ -339,7 +342,7 @@ def test_batches_gather_maps_into_one_model_call(completer, monkeypatch):
 
     monkeypatch.setattr(completer.model, 'complete_windows', counting)
     _, labels, masks = explore_sequence(3, 224, 224, 0.05, steps=5)
-    with bag_complete.BatchCompleter(completer, batch=4) as batcher:
+    with BatchCompleter(completer, batch=4) as batcher:
         jobs = [lambda c, m=m: c.complete_labels(partial_labels(labels, m),
                                                  GridInfo(224, 224, 0.05), (2,)) for m in masks]
         results = batcher.complete_many(jobs)
@@ -349,14 +352,14 @@ def test_batches_gather_maps_into_one_model_call(completer, monkeypatch):
 
 def test_equals_the_live_node(tiny_path, capsys, tmp_path, bag_path):
     """The labels bag replayed into a completer node (same model) gives the bag tool's outputs."""
-    from fastmap_ros.demo import read_rows
+    from fastmap_ros.tools.bag_player import read_rows
 
     rc, _, err = run(tiny_path, capsys, bag_path('explore_labels.mcap'), tmp_path / 'out.mcap',
                      '--batch', 3)
     assert rc == 0, err
     offline = {(topic, t): deserialize(raw, GRID_TYPE) for (topic, t), raw
                in outputs(read(tmp_path / 'out.mcap')[0]).items()}
-    played, _ = bag_complete.replay_through_node(
+    played, _ = replay_through_node(
         FastMap(tiny_path, threads=1), read_rows(bag_path('explore_labels.mcap')), '/bagtest',
         timeout=30.0)
     assert len(played) == 6

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-from fastmap_ros.metrics import ObjMaskMetrics
+from fastmap_ros.training.metrics import ObjMaskMetrics
 
 _path = os.path.join(os.path.dirname(__file__), '..', 'scripts', 'calibrate_offsets.py')
 _spec = importlib.util.spec_from_file_location('calibrate_offsets', _path)

@@ -24,11 +24,12 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from fastmap_ros.completer_node import CompleterNode, make_executor
-from fastmap_ros.demo import BagPlayer, stamp_of, TopicLog
-from fastmap_ros.goals import parse_goal
-from fastmap_ros.pipeline import layer_topic_name, layer_topics, MapCompleter
-from fastmap_ros.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.ros.completer_node import CompleterNode, make_executor
+from fastmap_ros.tools.bag_player import BagPlayer, stamp_of, TopicLog
+from fastmap_ros.completion.goals import parse_goal
+from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.completion.topics import layer_topic_name, layer_topics
+from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
 
 TIMEOUT = 30.0
@@ -153,12 +154,13 @@ def test_runtime_parameters(ros):
     assert node.set_parameters([Parameter('likelihood_smoothing', value=1.5)])[0].successful
     assert node.completer.smoothing == 1.5
     assert node.set_parameters([Parameter('likelihood_smoothing', value=0.0)])[0].successful
-    assert not node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'patch'
-    assert node.set_parameters([Parameter('context_decoder', value=True)])[0].successful
-    assert node.completer.model.use_context
-    assert node.diagnostics_values()['decoder'] == ('context' if node.completer.model.context else 'patch')
+    # the default decoder is the shipped model's context decoder; false gives the paper's patch decoder
+    assert node.completer.model.context is not None
+    assert node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'context'
     assert node.set_parameters([Parameter('context_decoder', value=False)])[0].successful
     assert not node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'patch'
+    assert node.set_parameters([Parameter('context_decoder', value=True)])[0].successful
+    assert node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'context'
 
 
 def test_explore_labels_bag(ros, bag_path, read_bag):
@@ -386,7 +388,7 @@ def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
     not a speed figure), with no traceback and no Fast DDS shared memory segment left behind."""
     env = dict(os.environ, ROS_DOMAIN_ID=str(int(os.environ['ROS_DOMAIN_ID']) + 100),
                ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
-    cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args', '-p', 'threads:=1']
+    cmd = [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args', '-p', 'threads:=1']
     shm_before = shm_segments()
     procs = {sig: subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                    text=True) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -436,7 +438,7 @@ def test_stop_during_a_long_completion_is_prompt(tmp_path):
     without shared memory segments left; the running completion is abandoned and said so in the log."""
     domain = int(os.environ['ROS_DOMAIN_ID']) + 101
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
-    cmd = [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args', '-p', 'threads:=1',
+    cmd = [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args', '-p', 'threads:=1',
            '-p', 'goal:=chair, bed, toilet']
     shm_before = shm_segments()
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)

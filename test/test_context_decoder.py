@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros.baselines import nearest_fill, nearest_observed_fill
-from fastmap_ros.checkpoint import load_context_decoder, load_model, read_metadata, save_model
-from fastmap_ros.context_decoder import ContextDecoder, masked_loss
-from fastmap_ros.evaluate import token_ceiling
-from fastmap_ros.inference import FastMap
-from fastmap_ros.train import main as train_main
+from fastmap_ros.runtime.nearest import nearest_fill
+from fastmap_ros.training.baselines import nearest_observed_fill
+from fastmap_ros.model.checkpoint import load_context_decoder, load_model, read_metadata, save_model
+from fastmap_ros.model.context_decoder import ContextDecoder, masked_loss
+from fastmap_ros.training.evaluate import token_ceiling
+from fastmap_ros.runtime.inference import FastMap
+from fastmap_ros.training.train import main as train_main
 from model_fixtures import TINY, make_tiny_model
 from test_train_cli import _write_floors
 
@@ -120,7 +121,7 @@ def test_model_file_round_trip_with_and_without_context_decoder(tmp_path):
     save_model(path, fitted, tok, tr, context=module)
     loaded = load_context_decoder(path, load_model(path)[0])
     assert loaded.offsets.tolist() == offsets and loaded.goal_offsets.tolist() == offsets[::-1]
-    # a file of session 3 holds one goal offset for all layers
+    # an older file holds one goal offset for all layers
     save_model(path, {**CONTEXT, 'context_decoder': {'width': 8, 'goal_bias': 4.0}}, tok, tr, context=module)
     loaded = load_context_decoder(path, load_model(path)[0])
     assert loaded.goal_offsets.tolist() == [4.0] * 16 and loaded.offsets.tolist() == [0.0] * 16

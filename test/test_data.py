@@ -1,7 +1,7 @@
 import numpy as np
 
-from fastmap_ros.data import (objmask50_case, patch_mask_to_cells, patch_presence, rotated_window,
-                              sample_window)
+from fastmap_ros.training.data import (objmask50_case, patch_mask_to_cells, patch_presence, rotated_window,
+                                       sample_window)
 
 
 def _floor(h=300, w=260, seed=0, noise=True):

@@ -1,7 +1,7 @@
 import pytest
 
-from fastmap_ros.goals import format_goal, goal_names, GoalError, MAX_GOAL_CHARS, parse_goal
-from fastmap_ros.layers import LAYER_NAMES
+from fastmap_ros.completion.goals import format_goal, goal_names, GoalError, MAX_GOAL_CHARS, parse_goal
+from fastmap_ros.model.layers import LAYER_NAMES
 
 
 @pytest.mark.parametrize('text, expected', [

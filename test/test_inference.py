@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros.checkpoint import DEFAULT_MODEL, ModelFileError, load_model, read_metadata
-from fastmap_ros.inference import FastMap, merge_goals
+from fastmap_ros.model.checkpoint import DEFAULT_MODEL, ModelFileError, load_model, read_metadata
+from fastmap_ros.runtime.inference import FastMap, merge_goals
 from model_fixtures import TINY, make_tiny_model
 
 
@@ -82,7 +82,7 @@ def test_safetensors_round_trip(tmp_path):
     cfg, tok, tr, info = load_model(path)
     assert cfg['transformer'] == TINY['transformer'] and info == {'variant': 'test'}
     torch.manual_seed(3)
-    from fastmap_ros.checkpoint import build_tokenizer
+    from fastmap_ros.model.checkpoint import build_tokenizer
     fresh = build_tokenizer(TINY)
     for k, v in fresh.state_dict().items():
         assert torch.equal(v, tok.state_dict()[k])
@@ -114,7 +114,7 @@ def test_shipped_default_model_loads():
 
 @pytest.mark.parametrize('mode', ['expected', 'argmax'])
 def test_decode_modes(tiny, mode):
-    from fastmap_ros.tokenizer import patches_to_map
+    from fastmap_ros.model.tokenizer import patches_to_map
     layers, observed = _inputs(1, seed=4)
     tiny.decode = mode
     try:

@@ -1,6 +1,6 @@
 import numpy as np
 
-from fastmap_ros.masking import draw_goal, make_mask, mask_ratio, pick_goal
+from fastmap_ros.training.masking import draw_goal, make_mask, mask_ratio, pick_goal
 
 
 def test_schedule_two_phases():

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from fastmap_ros.baselines import nearest_observed_fill, observed_only
-from fastmap_ros.metrics import ObjMaskMetrics, near
+from fastmap_ros.training.baselines import nearest_observed_fill, observed_only
+from fastmap_ros.training.metrics import ObjMaskMetrics, near
 
 
 def _case():

@@ -1,12 +1,14 @@
 """The installed `completer` as a user meets it: lib/fastmap_ros/completer started as a child process
 (from a directory with a decoy fastmap_ros/ source tree), fed and asked from this process over DDS."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 from nav_msgs.msg import OccupancyGrid
 
-from fastmap_ros.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
-from node_process import Client, result_of, stamp_of, start_completer
+from node_process import Client, Process, result_of, stamp_of, start_completer
 
 
 def label_grid(labels, stamp, resolution=0.05):
@@ -120,3 +122,34 @@ def test_sigint_after_service_use_exits_cleanly(node, maps):
     code = proc.stop()
     assert code == 0, proc.output
     assert 'Traceback' not in proc.output and 'shadowed' not in proc.output
+
+
+def test_params_file_as_documented(tmp_path, maps):
+    """--params-file params/completer.yaml (the README's command) starts the node as its defaults."""
+    params = Path(__file__).resolve().parent.parent / 'params' / 'completer.yaml'
+    proc = Process('completer', ['--ros-args', '--params-file', str(params), '-p', 'backend:=torch'], tmp_path)
+    client = None
+    try:
+        line = proc.wait_line('model ')
+        assert 'decoder=context' in line and 'threads=2' in line and 'backend=torch' in line
+        client = Client(proc.domain)
+        msg = label_grid(maps[3], (9, 0))
+        check_completion(client.publish_map(msg)['completed_map'], msg)
+    finally:
+        if client is not None:
+            client.close()
+        code = proc.stop()
+    assert code == 0, proc.output
+
+
+@pytest.mark.parametrize('param, text', [
+    ('threads:=0', 'Parameter threads out of range. Min: 1, Max: 64'),
+    ('backend:=gpu', "backend must be one of"),
+    ('input_durability:=latched', 'input_durability must be one of'),
+    ('window_overlap:=0.9', 'Parameter window_overlap out of range'),
+])
+def test_bad_startup_parameters_stop_with_one_clear_line(tmp_path, param, text):
+    proc = Process('completer', ['--ros-args', '-p', param], tmp_path)
+    code = proc.wait()
+    assert code != 0
+    assert text in proc.output and 'Traceback' not in proc.output, proc.output

@@ -4,11 +4,11 @@ import math
 import numpy as np
 import pytest
 
-from fastmap_ros.goals import GoalError
-from fastmap_ros.pipeline import (layer_topic_name, layer_topics, layers_description, MapCompleter,
-                                  smooth)
-from fastmap_ros.synthetic_maps import (exploration, explore_sequence, partial_labels,
-                                        partial_layer_percent, synthetic_house)
+from fastmap_ros.completion.goals import GoalError
+from fastmap_ros.completion.completer import MapCompleter, smooth
+from fastmap_ros.completion.topics import layer_topic_name, layer_topics, layers_description
+from fastmap_ros.model.synthetic_maps import (exploration, explore_sequence, partial_labels,
+                                              partial_layer_percent, synthetic_house)
 from msg_adapters import (DataLengthError, GeometryError, grid_info, grid_values, GridInfo,
                           LabelRangeError, layers_to_labels, LayerMismatchError, percent_to_probs)
 
@@ -238,7 +238,7 @@ def test_synthetic_maps_are_deterministic_and_grow():
 
 def test_layer_sets_complete_by_stamp_and_give_up_stale_ones():
     from types import SimpleNamespace
-    from fastmap_ros.pipeline import LayerSets
+    from fastmap_ros.completion.layer_sets import LayerSets
 
     def grid(sec, index):
         return SimpleNamespace(header=SimpleNamespace(stamp=SimpleNamespace(sec=sec, nanosec=0)),

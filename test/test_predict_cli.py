@@ -55,7 +55,7 @@ def test_predict_cli_rejects_bad_input(tmp_path):
 def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
     """`eval` on a small generated maps file: one table with FastMap, both baselines and the
     true-token ceiling; observed-only scores 0 on masked cells, and the ceiling row uses the truth."""
-    from fastmap_ros.synthetic_maps import synthetic_house
+    from fastmap_ros.model.synthetic_maps import synthetic_house
     floors = {f'house_{k}': synthetic_house(k, 300, 300)[0].astype(bool) for k in range(2)}
     np.savez(tmp_path / 'maps.npz', **floors)
     model = make_tiny_model(tmp_path / 'tiny.safetensors')

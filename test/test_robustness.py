@@ -4,7 +4,7 @@ repeated worker errors log their traceback once; model file problems stop start-
 line and no traceback; nothing is unpickled.
 
 The in-process nodes are test_completer_node's Harness (one shared model) in a ROS domain of this
-module's own; the start-up checks run `python -m fastmap_ros.completer_node` as child processes.
+module's own; the start-up checks run `python -m fastmap_ros.ros.completer_node` as child processes.
 """
 import array
 import itertools
@@ -27,11 +27,12 @@ from rclpy.parameter import Parameter
 from safetensors.torch import load_file, save_file
 from std_msgs.msg import String
 
-from fastmap_ros.checkpoint import load_model, ModelFileError, read_metadata
-from fastmap_ros.completer_node import CompleterNode
-from fastmap_ros.demo import BagPlayer
-from fastmap_ros.pipeline import layer_topics, MapCompleter
-from fastmap_ros.synthetic_maps import explore_sequence, partial_labels, partial_layer_percent
+from fastmap_ros.model.checkpoint import load_model, ModelFileError, read_metadata
+from fastmap_ros.ros.completer_node import CompleterNode
+from fastmap_ros.tools.bag_player import BagPlayer
+from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.completion.topics import layer_topics
+from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels, partial_layer_percent
 from model_fixtures import make_tiny_model
 from msg_adapters import fill_grid, GeometryError, grid_values, GridInfo
 from test_completer_node import call, check_label_outputs, Harness, label_grid, TIMEOUT, values
@@ -404,7 +405,7 @@ def test_bad_model_file_stops_startup_with_one_clear_line(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (int(os.environ['ROS_DOMAIN_ID']) + 49) % 100),
                ROS_LOG_DIR=str(tmp_path / 'log'), PYTHONUNBUFFERED='1')
     procs = {name: subprocess.Popen(
-        [sys.executable, '-m', 'fastmap_ros.completer_node', '--ros-args', '-p', 'threads:=1',
+        [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args', '-p', 'threads:=1',
          '-p', f'model_path:={path}'], env=env, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True) for name, (path, _) in cases.items()}
     try:

@@ -1,7 +1,7 @@
 import torch
 
-from fastmap_ros.tokenizer import (BitVAE, binarize, bits_to_index, code_entropy_loss, index_to_bits,
-                                   map_to_patches, patches_to_map, reconstruction_loss)
+from fastmap_ros.model.tokenizer import (BitVAE, binarize, bits_to_index, code_entropy_loss, index_to_bits,
+                                         map_to_patches, patches_to_map, reconstruction_loss)
 
 
 def test_index_bits_round_trip_all_codes():

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros.checkpoint import load_model
-from fastmap_ros.synthetic_maps import synthetic_house
-from fastmap_ros.train import main as train_main
+from fastmap_ros.model.checkpoint import load_model
+from fastmap_ros.model.synthetic_maps import synthetic_house
+from fastmap_ros.training.train import main as train_main
 
 TINY_CONFIG = """
 name: tiny-train-test

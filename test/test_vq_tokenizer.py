@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros.checkpoint import build_tokenizer, load_model
-from fastmap_ros.inference import FastMap
-from fastmap_ros.train import main as train_main
-from fastmap_ros.vq_tokenizer import VectorQuantizer, VQVAE
+from fastmap_ros.model.checkpoint import build_tokenizer, load_model
+from fastmap_ros.runtime.inference import FastMap
+from fastmap_ros.training.train import main as train_main
+from fastmap_ros.model.vq_tokenizer import VectorQuantizer, VQVAE
 from test_train_cli import _write_floors
 
 

@@ -1,0 +1,227 @@
+"""Map completion from grids to grids (ROS-free): the one place where the completer node and the
+offline bag tool turn an input map into outputs, so both give identical results for the same input.
+
+Input: a label grid (int8: -1 unknown, 0 observed with no layer, 1 + i layer i) or 16 layer
+probabilities with an observed mask. Output (CompletionResult): the completed label grid (observed
+cells keep their input label exactly), the goal likelihood in percent 0..100, optionally the
+completed layers in percent, all in the input's geometry.
+"""
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from msg_adapters import (DataLengthError, fill_grid, GeometryError, grid_info, grid_values,
+                          labels_to_layers, LayerMismatchError, layers_to_labels, probs_to_percent,
+                          stack_layer_grids)
+
+from fastmap_ros import settings
+from fastmap_ros.completion.goals import GoalError
+from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
+from fastmap_ros.model.layers import RESOLUTION_M
+from fastmap_ros.runtime.inference import FastMap
+from fastmap_ros.runtime.tiling import complete_map, model_grid_shape
+
+
+def gaussian_kernel(sigma: float) -> np.ndarray:
+    radius = max(1, int(np.ceil(3.0 * sigma)))
+    x = np.arange(-radius, radius + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (x / sigma) ** 2)
+    return (k / k.sum()).astype(np.float32)
+
+
+def smooth(values: np.ndarray, sigma: float) -> np.ndarray:
+    """Separable Gaussian blur (sigma in cells, edges extended) of a 2-D float array; 0 = copy."""
+    values = np.asarray(values, np.float32)
+    if sigma <= 0:
+        return values.copy()
+    k = gaussian_kernel(sigma)
+    r = len(k) // 2
+    out = values
+    for axis in (0, 1):
+        pad = [(0, 0), (0, 0)]
+        pad[axis] = (r, r)
+        padded = np.pad(out, pad, mode='edge')
+        n = out.shape[axis]
+        acc = np.zeros_like(out)
+        for i, w in enumerate(k):
+            acc += w * (padded[i:i + n] if axis == 0 else padded[:, i:i + n])
+        out = acc
+    return out
+
+
+@dataclass
+class CompletionResult:
+    labels: np.ndarray  # int8 (H, W): -1 never appears, observed cells are the input's labels
+    goal_percent: np.ndarray  # int8 (H, W) 0..100 (all 0 without a goal)
+    layer_percent: object  # int8 (16, H, W) 0..100, or None unless publish_layers
+    info: object  # msg_adapters.GridInfo of the input (geometry, frame, stamp)
+    goals: tuple = ()
+    timings: dict = field(default_factory=dict)  # adapters_ms (all but the model), model_ms, post_ms, total_ms
+
+    def grids(self, layer_names) -> dict:
+        """Output grids keyed by topic name relative to the output prefix."""
+        out = {COMPLETED_MAP: self.labels, GOAL_LIKELIHOOD: self.goal_percent}
+        if self.layer_percent is not None:
+            for name, values in zip(layer_names, self.layer_percent):
+                out[f'{COMPLETED_MAP}/{layer_topic_name(name)}'] = values
+        return out
+
+    def messages(self, make_msg, layer_names) -> dict:
+        """The output grids as OccupancyGrid messages made by make_msg() (rclpy or rosbags class),
+        carrying the input's header and geometry."""
+        return {topic: fill_grid(make_msg(), self.info, values)
+                for topic, values in self.grids(layer_names).items()}
+
+
+def _ms(t0: float) -> float:
+    return (time.perf_counter() - t0) * 1e3
+
+
+class _Setting:
+    """A numeric setting checked on every assignment against its range in fastmap_ros.settings
+    (or the range given)."""
+
+    def __init__(self, kind, name, what, lo=None, hi=None):
+        spec = settings.BY_NAME.get(name)
+        self.kind, self.what = kind, what
+        self.lo, self.hi = (spec.lo, spec.hi) if spec else (lo, hi)
+
+    def __set_name__(self, owner, name):
+        self.attr = '_' + name
+
+    def __get__(self, obj, objtype=None):
+        return self if obj is None else getattr(obj, self.attr)
+
+    def __set__(self, obj, value):
+        value = self.kind(value)
+        if not (self.lo <= value and (self.hi is None or value <= self.hi)):
+            bound = f'in {self.lo}..{self.hi}' if self.hi is not None else f'>= {self.lo}'
+            raise ValueError(f'{self.what} must be {bound}, got {value}')
+        setattr(obj, self.attr, value)
+
+
+class MapCompleter:
+    """A FastMap model plus the completion settings; every numeric decision lives here."""
+
+    overlap = _Setting(float, 'window_overlap', 'window overlap')
+    smoothing = _Setting(float, 'likelihood_smoothing', 'likelihood smoothing (cells)')
+    max_cells = _Setting(int, 'max_cells', 'max_cells')
+    threshold = _Setting(float, 'threshold', 'label threshold', 0.0, 1.0)
+
+    def __init__(self, model: FastMap = None, *, model_path: str = None, threads: int = None,
+                 backend: str = None, use_context: bool = settings.default('context_decoder'),
+                 overlap: float = settings.default('window_overlap'),
+                 smoothing: float = settings.default('likelihood_smoothing'),
+                 publish_layers: bool = settings.default('publish_layers'),
+                 max_cells: int = settings.default('max_cells'),
+                 threshold: float = 0.5, background: bool = False, on_backend=None):
+        """model: an already loaded FastMap (its use_context is left as it is); else one is loaded
+        from model_path with threads, backend and use_context. background, on_backend: as FastMap's
+        (prepare an ORT backend without waiting for it)."""
+        self.model = model if model is not None else FastMap(
+            model_path or None, threads=threads, backend=backend, background=background,
+            on_backend=on_backend, use_context=use_context)
+        self.overlap = overlap
+        self.smoothing = smoothing
+        self.publish_layers = bool(publish_layers)
+        self.max_cells = max_cells
+        self.threshold = threshold
+
+    @property
+    def layer_names(self) -> tuple:
+        return self.model.layer_names
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.model.layer_names)
+
+    def check_goals(self, goals) -> tuple:
+        goals = tuple(int(g) for g in goals)
+        bad = [g for g in goals if not 1 <= g < self.num_layers]
+        if bad:
+            raise GoalError(f'goal layer indices must be in 1..{self.num_layers - 1}, got {bad}')
+        return goals
+
+    def _check_geometry(self, info, shape):
+        if info.num_cells > self.max_cells:
+            raise GeometryError(f'invalid map geometry: {info.width} x {info.height} = '
+                                f'{info.num_cells} cells exceeds max_cells={self.max_cells}')
+        # the model works on 5 cm cells: a coarse map grows when resampled, and that grid is what
+        # takes the memory
+        h5, w5 = model_grid_shape(info.shape, info.resolution)
+        if h5 * w5 > self.max_cells:
+            raise GeometryError(
+                f'invalid map geometry: {info.width} x {info.height} cells at {info.resolution:g} m '
+                f'are {w5} x {h5} = {h5 * w5} cells at the model\'s {RESOLUTION_M:g} m, '
+                f'exceeds max_cells={self.max_cells}')
+        if tuple(shape) != info.shape:
+            raise DataLengthError(f'grid has shape {tuple(shape)}, info says {info.shape}')
+
+    # --- arrays in ---------------------------------------------------------------------------
+    def complete_labels(self, labels, info, goals=()) -> CompletionResult:
+        """labels int8 (H, W) in the label convention, info the grid's GridInfo, goals layer indices."""
+        t0 = time.perf_counter()
+        labels = np.asarray(labels)
+        self._check_geometry(info, labels.shape)
+        goals = self.check_goals(goals)
+        layers, observed = labels_to_layers(labels, self.num_layers)
+        labels = np.asarray(labels, np.int8)
+        return self._complete(layers.astype(np.float32), observed, info, goals, labels, t0)
+
+    def complete_layer_probs(self, probs, observed, info, goals=()) -> CompletionResult:
+        """probs (16, H, W) in [0, 1], observed bool (H, W), info GridInfo, goals layer indices."""
+        t0 = time.perf_counter()
+        probs = np.asarray(probs, np.float32)
+        observed = np.asarray(observed, bool)
+        if probs.ndim != 3 or probs.shape[0] != self.num_layers:
+            raise LayerMismatchError(f'expected {self.num_layers} layers, got shape {probs.shape}')
+        self._check_geometry(info, probs.shape[1:])
+        if observed.shape != probs.shape[1:]:
+            raise DataLengthError(f'observed has shape {observed.shape}, layers {probs.shape[1:]}')
+        if not np.isfinite(probs).all():
+            raise LayerMismatchError('layer probabilities must be finite')
+        goals = self.check_goals(goals)
+        probs = np.clip(probs, 0.0, 1.0)
+        # observed cells are labelled from what was seen alone, not from the completed map
+        seen_labels = layers_to_labels(probs, threshold=self.threshold)
+        return self._complete(probs, observed, info, goals, seen_labels, t0)
+
+    # --- messages in (rclpy or rosbags OccupancyGrid) -----------------------------------------
+    def complete_label_msg(self, msg, goals=()) -> CompletionResult:
+        t0 = time.perf_counter()
+        info = grid_info(msg, max_cells=self.max_cells)
+        labels = grid_values(msg, info)
+        result = self.complete_labels(labels, info, goals)
+        result.timings['adapters_ms'] += _ms(t0) - result.timings['total_ms']
+        result.timings['total_ms'] = _ms(t0)
+        return result
+
+    def complete_layer_msgs(self, msgs, goals=()) -> CompletionResult:
+        """msgs: one layer grid per layer, in layer order, sharing geometry and stamp."""
+        t0 = time.perf_counter()
+        probs, observed, info = stack_layer_grids(list(msgs), self.num_layers, self.max_cells)
+        result = self.complete_layer_probs(probs, observed, info, goals)
+        result.timings['adapters_ms'] += _ms(t0) - result.timings['total_ms']
+        result.timings['total_ms'] = _ms(t0)
+        return result
+
+    # --- the completion ------------------------------------------------------------------------
+    def _complete(self, layers, observed, info, goals, input_labels, t0) -> CompletionResult:
+        t_model = time.perf_counter()
+        probs, likelihood = complete_map(self.model, layers, observed, info.resolution,
+                                         goals=goals, overlap=self.overlap)
+        model_ms = _ms(t_model)
+        t_post = time.perf_counter()
+        if goals and self.smoothing > 0:
+            # spread the likelihood into unobserved space; observed cells keep their known value
+            likelihood = np.where(observed, likelihood, smooth(likelihood, self.smoothing))
+        labels = layers_to_labels(probs, threshold=self.threshold)
+        labels = np.where(observed, input_labels, labels).astype(np.int8)
+        goal_percent = probs_to_percent(likelihood)
+        layer_percent = probs_to_percent(probs) if self.publish_layers else None
+        post_ms = _ms(t_post)
+        total = _ms(t0)
+        timings = {'adapters_ms': total - model_ms, 'model_ms': model_ms,
+                   'post_ms': post_ms, 'total_ms': total}
+        return CompletionResult(labels, goal_percent, layer_percent, info, goals, timings)

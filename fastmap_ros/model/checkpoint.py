@@ -1,0 +1,107 @@
+"""Model files: one safetensors file with tokenizer.* and transformer.* tensors (and context.* when
+the model has a context decoder, config key `context_decoder`) and the config as JSON metadata.
+Nothing is loaded with pickle."""
+import json
+import os
+
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+
+from fastmap_ros.model.config import DEFAULTS, _merge
+from fastmap_ros.model.context_decoder import ContextDecoder
+from fastmap_ros.model.layers import NUM_LAYERS
+from fastmap_ros.model.tokenizer import BitVAE
+from fastmap_ros.model.transformer import MaskTransformer
+from fastmap_ros.model.vq_tokenizer import VQVAE
+
+PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))  # fastmap_ros/model
+WEIGHTS_DIR = os.path.join(PACKAGE_DIR, 'weights')
+DEFAULT_MODEL = os.path.join(WEIGHTS_DIR, 'fastmap_default.safetensors')
+
+
+class ModelFileError(RuntimeError):
+    """A model file is missing, unreadable or does not match its config."""
+
+
+def build_tokenizer(cfg: dict):
+    """The BitVAE, or with `tokenizer: {kind: vq}` the VQ-VAE of the FastMap-VQVAE comparison."""
+    kw = dict(cfg['tokenizer'])
+    kind = kw.pop('kind', 'bitvae')
+    if kind == 'vq':
+        return VQVAE(**kw)
+    if kind != 'bitvae':
+        raise ValueError(f'tokenizer kind must be bitvae or vq, not {kind!r}')
+    return BitVAE(**kw)
+
+
+def build_transformer(cfg: dict) -> MaskTransformer:
+    return MaskTransformer(num_bits=cfg['tokenizer']['num_bits'], **cfg['transformer'])
+
+
+def save_model(path: str, cfg: dict, tokenizer, transformer: MaskTransformer, info: dict = None,
+               context: ContextDecoder = None):
+    """context: the context decoder, saved when given (cfg must then hold `context_decoder`)."""
+    parts = {'tokenizer': tokenizer, 'transformer': transformer}
+    if context is not None:
+        if 'context_decoder' not in cfg:
+            raise ValueError('a context decoder needs cfg["context_decoder"]')
+        parts['context'] = context
+    tensors = {f'{name}.{k}': v.detach().contiguous()
+               for name, module in parts.items() for k, v in module.state_dict().items()}
+    meta = {'config': json.dumps(cfg), 'info': json.dumps(info or {}), 'format': 'fastmap/1'}
+    tmp = path + '.tmp'
+    save_file(tensors, tmp, metadata=meta)
+    os.replace(tmp, path)
+
+
+def read_metadata(path: str) -> dict:
+    with safe_open(path, framework='pt') as f:
+        return f.metadata() or {}
+
+
+def _load_state(module, state: dict, path: str, part: str):
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0]
+        raise ModelFileError(f'model file {path} does not match its config ({part}): {first}') from None
+    module.eval()
+
+
+def _read_part(path: str, part: str) -> dict:
+    """The tensors of one part of a model file (tokenizer, transformer, context), prefix removed:
+    each loader reads only its own part of the file."""
+    prefix = part + '.'
+    with safe_open(path, framework='pt') as f:
+        return {k[len(prefix):]: f.get_tensor(k) for k in f.keys() if k.startswith(prefix)}
+
+
+def load_context_decoder(path: str, cfg: dict):
+    """The model file's context decoder (eval mode), or None where its config has none."""
+    if 'context_decoder' not in cfg:
+        return None
+    kw = dict(cfg['context_decoder'])
+    if 'goal_bias' in kw:  # older files: one offset for every goal layer
+        kw['goal_offsets'] = [float(kw.pop('goal_bias'))] * kw.get('layers', NUM_LAYERS)
+    module = ContextDecoder(**kw)
+    _load_state(module, _read_part(path, 'context'), path, 'context')
+    return module
+
+
+def load_model(path: str = None):
+    """-> (cfg, tokenizer, transformer, info), both modules in eval mode. Raises ModelFileError."""
+    path = path or DEFAULT_MODEL
+    if not os.path.isfile(path):
+        raise ModelFileError(f'model file {path} does not exist')
+    try:
+        meta = read_metadata(path)
+        parts = {part: _read_part(path, part) for part in ('tokenizer', 'transformer')}
+    except (SafetensorError, OSError, ValueError) as e:
+        raise ModelFileError(f'model file {path} is not a readable safetensors file: {e}') from None
+    if meta.get('format') != 'fastmap/1' or 'config' not in meta:
+        raise ModelFileError(f'model file {path} has no fastmap/1 metadata (config missing)')
+    cfg = _merge(DEFAULTS, json.loads(meta['config']))
+    tokenizer, transformer = build_tokenizer(cfg), build_transformer(cfg)
+    for part, module in (('tokenizer', tokenizer), ('transformer', transformer)):
+        _load_state(module, parts[part], path, part)
+    return cfg, tokenizer, transformer, json.loads(meta.get('info', '{}'))

@@ -1,0 +1,307 @@
+"""Backend selection for FastMap's token step (encode + transformer + softmax).
+
+backend: 'torch' (eager fp32, the reference), 'onnx' (ONNX Runtime fp32), 'onnx-int8' (ONNX Runtime,
+dynamically quantized int8 weights) or 'auto': export both graphs, run the accuracy gate and a short
+timing on a fixed generated input (GATE_WINDOWS windows) and take the fastest backend that passes.
+
+Exports are made once and cached beside the checkpoint, `<stem>.<sha16>.g<version>.onnx` and
+`<stem>.<sha16>.g<version>.int8.onnx` with sha16 the first 16 hex digits of the checkpoint's sha256
+and version onnx_backend.GRAPH_VERSION, or in $FASTMAP_CACHE (default ~/.cache/fastmap_ros) when
+the model folder is not writable. The graphs also carry the full sha256 as metadata; one that does
+not load or match is exported again. auto's decision is cached in `<stem>.<sha16>.g<version>.auto.json`,
+per thread count, core count and library versions (not when an ORT backend failed: the next load
+tries again).
+Nothing here is required to run: any failure logs a warning and the model runs on torch.
+
+is_prepared() says whether a backend would load without exporting or measuring; prepare() does that
+work in a child process (`python -m fastmap_ros.runtime.prepare MODEL --backend B --threads N`), so that a
+running model (the node's, see FastMap(background=True)) is not traced while it serves maps.
+"""
+import hashlib
+import json
+import logging
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from . import onnx_backend
+from fastmap_ros.runtime.onnx_backend import GRAPH_VERSION
+
+log = logging.getLogger('fastmap_ros')
+
+BACKENDS = ('auto', 'torch', 'onnx', 'onnx-int8')
+ORT_BACKENDS = ('onnx', 'onnx-int8')
+GATE_MIN_AGREEMENT = 0.98  # token argmax agreement with torch fp32 on masked positions
+GATE_WINDOWS = 8
+ENV_BACKEND = 'FASTMAP_BACKEND'  # default backend when none is passed (else 'torch')
+
+
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for chunk in iter(lambda: f.read(1 << 20), b''):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def user_cache_dir() -> str:
+    return os.environ.get('FASTMAP_CACHE') or os.path.join(os.path.expanduser('~'), '.cache', 'fastmap_ros')
+
+
+def _writable(folder: str) -> bool:
+    try:
+        os.makedirs(folder, exist_ok=True)
+        probe = os.path.join(folder, f'.fastmap_probe{os.getpid()}')
+        with open(probe, 'w'):
+            pass
+        os.remove(probe)
+        return True
+    except OSError:
+        return False
+
+
+def cache_paths(model_path: str, sha: str) -> dict:
+    """Where the exports of this checkpoint live: its own folder if writable, else the user cache."""
+    key = f'{os.path.splitext(os.path.basename(model_path))[0]}.{sha[:16]}.g{GRAPH_VERSION}'
+    names = {'onnx': f'{key}.onnx', 'onnx-int8': f'{key}.int8.onnx', 'decision': f'{key}.auto.json'}
+    beside = os.path.dirname(os.path.abspath(model_path))
+    folder = beside if _writable(beside) else user_cache_dir()
+    return {k: os.path.join(folder, v) for k, v in names.items()}
+
+
+def gate_inputs(n: int = GATE_WINDOWS):
+    """A fixed input for the gate and the timing: n synthetic houses, part explored; goals mix
+    categories and -1 (no goal). -> (layers (n, 16, 224, 224) float32, observed (n, 224, 224) bool,
+    goals (n,) int64)."""
+    from fastmap_ros.model.layers import WINDOW
+    from fastmap_ros.model.synthetic_maps import exploration, synthetic_house
+    layers, observed = [], []
+    for seed in range(n):
+        lay, rooms = synthetic_house(seed, WINDOW, WINDOW)
+        obs = exploration(rooms, WINDOW, WINDOW, steps=4, seed=seed)[1]
+        layers.append(lay.astype(np.float32) * obs[None])
+        observed.append(obs)
+    goals = np.array([(3, -1, 5, 1, 9, -1, 15, 2)[i % 8] for i in range(n)], np.int64)
+    return np.stack(layers), np.stack(observed), goals
+
+
+def agreement(ref_probs, probs, masked) -> float:
+    """Share of masked positions whose most likely token is the same (1.0 when none is masked)."""
+    ref, got, m = (np.asarray(a) for a in (ref_probs, probs, masked))
+    if not m.any():
+        return 1.0
+    return float((ref.argmax(-1) == got.argmax(-1))[m].mean())
+
+
+class TorchRunner:
+    """FastMap's own torch token step, in the runner interface (used by auto's measurement)."""
+
+    def __init__(self, model):
+        self.model = model
+
+    def __call__(self, layers, observed, goals, conditional, min_observed):
+        import torch
+        m = self.model
+        tokens, masked = m.tokens_in(torch.as_tensor(layers), torch.as_tensor(observed))
+        return tokens, masked, m.token_probs(tokens, torch.as_tensor(goals), conditional)
+
+
+def _versions() -> str:
+    import onnxruntime
+    import torch
+    return f'torch={torch.__version__};ort={onnxruntime.__version__}'
+
+
+def ensure_export(model, kind: str, paths: dict, sha: str, force: bool = False) -> bool:
+    """Make the cached graph of this kind ('onnx' or 'onnx-int8') unless it is there (or force).
+    -> whether it was made now."""
+    path = paths[kind]
+    if os.path.isfile(path) and not force:
+        return False
+    meta = {'fastmap_sha256': sha, 'fastmap_model': os.path.basename(model.path)}
+    t = time.perf_counter()
+    with onnx_backend.quiet():
+        if kind == 'onnx':
+            onnx_backend.export_onnx(model.tokenizer, model.transformer, path, meta)
+        else:
+            ensure_export(model, 'onnx', paths, sha)
+            onnx_backend.quantize_int8(paths['onnx'], path, meta)
+    log.info('fastmap: exported %s graph %s in %.1f s', kind, path, time.perf_counter() - t)
+    return True
+
+
+def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
+    """OrtRunner on the cached graph of this kind; a cached file that does not load or does not
+    name this checkpoint is exported again (once)."""
+    expect = {'fastmap_sha256': sha, 'fastmap_graph': GRAPH_VERSION}
+    fresh = ensure_export(model, kind, paths, sha)
+    try:
+        return onnx_backend.OrtRunner(paths[kind], threads, expect)
+    except Exception as e:  # noqa: BLE001 - truncated, corrupt or foreign file
+        if fresh:
+            raise
+        log.warning('fastmap: cached %s unusable (%s); exporting again', paths[kind], e)
+    ensure_export(model, kind, paths, sha, force=True)
+    return onnx_backend.OrtRunner(paths[kind], threads, expect)
+
+
+def measure(runners: dict, n: int = GATE_WINDOWS, min_observed: float = 0.5, repeats: int = 3) -> dict:
+    """Gate and timing of each runner on gate_inputs(n) against runners['torch'].
+    -> {name: {'agreement': float, 'ms': best ms per window}}."""
+    layers, observed, goals = gate_inputs(n)
+    out, ref = {}, None
+    for name in ['torch'] + [k for k in runners if k != 'torch']:
+        run = runners[name]
+        _, masked, probs = run(layers, observed, goals, True, min_observed)  # also the warm-up
+        if ref is None:
+            ref = probs
+        best = float('inf')
+        for _ in range(repeats):
+            t = time.perf_counter()
+            run(layers, observed, goals, True, min_observed)
+            best = min(best, time.perf_counter() - t)
+        out[name] = {'agreement': agreement(ref, probs, masked), 'ms': 1000 * best / n}
+    return out
+
+
+def choose(results: dict) -> str:
+    passing = {k: v for k, v in results.items() if v['agreement'] >= GATE_MIN_AGREEMENT}
+    return min(passing, key=lambda k: passing[k]['ms'])
+
+
+def _read_json(path: str) -> dict:
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (OSError, ValueError):
+        return {}
+
+
+def _write_json(path: str, data: dict):
+    try:
+        with onnx_backend.atomic_path(path) as tmp, open(tmp, 'w') as f:
+            json.dump(data, f, indent=1, sort_keys=True)
+    except OSError as e:
+        log.warning('fastmap: could not cache the backend decision in %s: %s', path, e)
+
+
+def _cached_decision(paths: dict, sha: str, threads: int):
+    """-> (the decision file's data, auto's cached entry for this checkpoint and key, or None)."""
+    cached = _read_json(paths['decision'])
+    entry = cached.get('decisions', {}).get(_decision_key(threads)) if cached.get('sha256') == sha else None
+    return cached, entry
+
+
+def decide_auto(model, threads: int, paths: dict, sha: str):
+    """-> (name, runner) of auto's choice, from the cached decision or measured now."""
+    key = _decision_key(threads)
+    cached, entry = _cached_decision(paths, sha, threads)
+    if entry:
+        name = entry['backend']
+        log.info('fastmap: auto backend %s (cached decision in %s)', name, paths['decision'])
+        return name, (None if name == 'torch' else load_runner(model, name, threads, paths, sha))
+    runners, errors = {'torch': TorchRunner(model)}, {}
+    for kind in ORT_BACKENDS:
+        try:
+            runners[kind] = load_runner(model, kind, threads, paths, sha)
+        except Exception as e:  # noqa: BLE001 - any failure means: not a candidate
+            errors[kind] = f'{type(e).__name__}: {e}'
+            log.warning('fastmap: %s backend unavailable (%s); auto leaves it out', kind, errors[kind])
+    results = measure(runners, min_observed=model.min_observed)
+    name = choose(results)
+    log.info('fastmap: auto backend %s (%s)', name, ', '.join(
+        f'{k} {v["ms"]:.1f} ms/window agreement {v["agreement"]:.4f}' for k, v in results.items()))
+    if errors:  # not cached: the next load tries the export again
+        return name, (None if name == 'torch' else runners[name])
+    data = cached if cached.get('sha256') == sha else {'sha256': sha, 'decisions': {}}
+    data['decisions'][key] = {'backend': name, 'results': results, 'gate_min_agreement': GATE_MIN_AGREEMENT,
+                              'gate_windows': GATE_WINDOWS, 'time': time.strftime('%Y-%m-%dT%H:%M:%S')}
+    _write_json(paths['decision'], data)
+    return name, (None if name == 'torch' else runners[name])
+
+
+def _decision_key(threads: int) -> str:
+    return f'threads={threads};cpus={os.cpu_count()};{_versions()}'
+
+
+def is_prepared(model_path: str, backend: str, threads: int) -> bool:
+    """True when select_backend(backend) needs no export and no measurement: the graph (and for
+    auto its cached decision for these threads, cores and versions) is there."""
+    if backend == 'torch':
+        return True
+    try:
+        sha = file_sha256(model_path)
+        paths = cache_paths(model_path, sha)
+        if backend in ORT_BACKENDS:
+            return os.path.isfile(paths[backend])
+        _, entry = _cached_decision(paths, sha, threads)
+        return bool(entry) and (entry['backend'] == 'torch' or os.path.isfile(paths[entry['backend']]))
+    except Exception:  # noqa: BLE001 - anything odd: not prepared
+        return False
+
+
+def package_child(module: str, *args) -> tuple:
+    """-> (argv, env) that run `python -m module args` on this very fastmap_ros package: -P keeps
+    the child's working directory off sys.path (a source tree there must not shadow an installed
+    package) and PYTHONPATH leads to the folder this package was imported from."""
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    path = os.environ.get('PYTHONPATH')
+    env = dict(os.environ, PYTHONPATH=root + (os.pathsep + path if path else ''))
+    return [sys.executable, '-P', '-m', module, *args], env
+
+
+def prepare(model_path: str, backend: str, threads: int, timeout: float = 600.0,
+            started=None) -> bool:
+    """Make the exports (and auto's decision) of a backend in a child process. -> success.
+    started(proc): called with the child's Popen (to kill it when the caller stops first)."""
+    cmd, env = package_child('fastmap_ros.runtime.prepare', model_path, '--backend', backend,
+                             '--threads', str(threads))
+    try:
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    except OSError as e:
+        log.warning('fastmap: preparing backend %s failed: %s', backend, e)
+        return False
+    if started is not None:
+        started(proc)
+    try:
+        _, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        log.warning('fastmap: preparing backend %s took over %.0f s; stopped it', backend, timeout)
+        return False
+    if proc.returncode < 0:  # killed: the caller stops
+        return False
+    if proc.returncode != 0:
+        log.warning('fastmap: preparing backend %s failed: %s', backend,
+                    (err.strip().splitlines() or [f'exit {proc.returncode}'])[-1])
+    return proc.returncode == 0 and is_prepared(model_path, backend, threads)
+
+
+def select_backend(model, backend: str = None, threads: int = None):
+    """-> (name, runner): runner is None for torch (FastMap's own path), else a callable
+    (layers, observed, goals, conditional, min_observed) -> (tokens, masked, probs) torch tensors.
+    Never raises for an ORT problem: it logs a warning and returns ('torch', None)."""
+    if not backend:
+        backend = os.environ.get(ENV_BACKEND) or 'torch'
+        if backend not in BACKENDS:
+            log.warning('fastmap: $%s=%r is not one of %s; running on torch', ENV_BACKEND, backend, BACKENDS)
+            return 'torch', None
+    if backend not in BACKENDS:
+        raise ValueError(f'backend must be one of {BACKENDS}, not {backend!r}')
+    if backend == 'torch':
+        return 'torch', None
+    try:
+        import torch
+        threads = int(threads or torch.get_num_threads())
+        sha = file_sha256(model.path)
+        paths = cache_paths(model.path, sha)
+        if backend == 'auto':
+            return decide_auto(model, threads, paths, sha)
+        return backend, load_runner(model, backend, threads, paths, sha)
+    except Exception as e:  # noqa: BLE001 - the node must start whatever went wrong here
+        log.warning('fastmap: backend %s failed (%s: %s); running on torch', backend, type(e).__name__, e)
+        return 'torch', None

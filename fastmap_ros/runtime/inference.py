@@ -1,0 +1,187 @@
+"""FastMap inference on 224 x 224 windows: encode observed patches, fill masked tokens with the mask
+transformer, decode through the tokenizer's exact patch table, paste observed cells back."""
+import os
+import threading
+
+import numpy as np
+import torch
+
+from fastmap_ros.runtime.backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
+                                          select_backend)
+from fastmap_ros.runtime.nearest import nearest_fill
+from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
+from fastmap_ros.model.layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
+from fastmap_ros.model.tokenizer import patches_to_map
+
+DECODE_MODES = ('expected', 'argmax')
+
+
+class FastMap:
+    """A loaded model. complete_windows() is the whole method on a batch of windows.
+
+    decode: 'argmax' decodes each masked patch from its most likely token (default: it measured
+    better on every objmask50 metric on the held-out floors); 'expected' decodes the expectation of
+    the patch under the token distribution. The goal likelihood is always the expectation.
+    min_observed: a patch whose observed share is below this is given to the transformer as the mask
+    token; otherwise it is encoded from its observed cells (unobserved ones read as empty).
+    backend: where the token step (encode + transformer + softmax) runs, one of backends.BACKENDS
+    ('torch', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend says which
+    one it got (an ONNX Runtime problem falls back to torch with a warning).
+    background: when the backend needs an export or auto's measurement first, run on torch now and
+    prepare it in a child process, switching once it is ready (then on_backend(name) is called);
+    a start that never waits for an export (the node).
+    use_context: decode through the model file's context decoder when it has one (context_decoder.py;
+    self.use_context can be switched at any time); False: the patch table only, as in the paper."""
+
+    def __init__(self, model_path: str = None, threads: int = None, decode: str = 'argmax',
+                 min_observed: float = 0.5, backend: str = None, background: bool = False,
+                 on_backend=None, use_context: bool = True):
+        if decode not in DECODE_MODES:
+            raise ValueError(f'decode must be one of {DECODE_MODES}, not {decode!r}')
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.path = model_path or DEFAULT_MODEL
+        self.cfg, self.tokenizer, self.transformer, self.info = load_model(self.path)
+        self.decode = decode
+        # the model file's context decoder (None without one); use_context can switch it off at any time
+        self.context = load_context_decoder(self.path, self.cfg)
+        self.use_context = bool(use_context)
+        self.min_observed = float(min_observed)
+        self.layer_names = tuple(self.cfg.get('layer_names', LAYER_NAMES))
+        self.mask_index = self.transformer.mask_index
+        # (2^b, C*16*16): decoded probabilities of every token; decoding is a lookup / matmul
+        self.table = self.tokenizer.patch_table().reshape(self.tokenizer.vocab_size, -1)
+        requested = backend or os.environ.get(ENV_BACKEND) or 'torch'
+        self._threads = int(threads or torch.get_num_threads())
+        self.preparing = None  # the backend being prepared in the background, if any
+        self._child, self._cancelled = None, False
+        if background and requested in ('auto',) + ORT_BACKENDS and \
+                not is_prepared(self.path, requested, self._threads):
+            self.backend, self._runner = 'torch', None
+            self.preparing = requested
+            threading.Thread(target=self._prepare_backend, args=(requested, on_backend),
+                             name='fastmap_backend', daemon=True).start()
+        else:
+            self.backend, self._runner = select_backend(self, backend, threads)
+
+    def _prepare_backend(self, backend, on_backend):
+        try:
+            if prepare(self.path, backend, self._threads, started=self._keep_child):
+                name, runner = select_backend(self, backend, self._threads)
+                self._runner, self.backend = runner, name  # the next call uses it
+        except Exception as e:  # noqa: BLE001 - stay on torch
+            backend_log.warning('fastmap: backend %s not prepared (%s); staying on torch', backend, e)
+        self.preparing = None
+        if on_backend is not None and not self._cancelled:
+            on_backend(self.backend)
+
+    def _keep_child(self, proc):
+        self._child = proc
+        if self._cancelled:
+            proc.kill()
+
+    def cancel_preparation(self):
+        """Stop a background preparation (its child process); the model stays on its backend."""
+        self._cancelled = True
+        child = self._child
+        if child is not None and child.poll() is None:
+            child.kill()
+
+    @property
+    def name(self) -> str:
+        return self.cfg.get('name', os.path.basename(self.path))
+
+    @property
+    def context_active(self) -> bool:
+        """Whether completions go through the context decoder (the model has one and it is on)."""
+        return self.context is not None and self.use_context
+
+    @property
+    def num_params(self) -> int:
+        parts = (self.tokenizer, self.transformer) + ((self.context,) if self.context_active else ())
+        return sum(p.numel() for m in parts for p in m.parameters())
+
+    @property
+    def size_bytes(self) -> int:
+        return os.path.getsize(self.path)
+
+    @torch.no_grad()
+    def tokens_in(self, layers: torch.Tensor, observed: torch.Tensor):
+        """-> (tokens (B, 196) with masked patches set to the mask index, patch_masked (B, 196))."""
+        x = layers * observed.unsqueeze(1)
+        tokens = self.tokenizer.encode(x)
+        share = observed.float().view(-1, GRID, PATCH, GRID, PATCH).mean((2, 4)).flatten(1)
+        masked = share < self.min_observed
+        return torch.where(masked, torch.full_like(tokens, self.mask_index), tokens), masked
+
+    @torch.no_grad()
+    def token_probs(self, tokens: torch.Tensor, goals: torch.Tensor, conditional: bool = True):
+        """Transformer distribution over token indices (B, 196, 2^b); goals -1 = no goal token."""
+        logits = self.transformer(tokens, goals if conditional else None)
+        return torch.softmax(logits.float(), -1)
+
+    @torch.no_grad()
+    def patch_decode(self, layers, observed, goals, conditional: bool = True):
+        """The tokenizer's decode of the completed token grid, before the context decoder and
+        paste-back. Tensors in: layers (B, 16, 224, 224) float, observed (B, 224, 224) bool, goals (B,)
+        int64. Returns (decoded (B, 16, 224, 224), goal likelihood (B, 224, 224)) tensors."""
+        B = layers.shape[0]
+        runner = self._runner  # read once: a background preparation may switch it
+        if runner is None:
+            tokens, masked = self.tokens_in(layers, observed)
+            probs = self.token_probs(tokens, goals, conditional)
+        else:
+            tokens, masked, probs = runner(layers, observed, goals, conditional, self.min_observed)
+        # observed patches decode their own token by table lookup; only masked patches need the
+        # expectation under the transformer's distribution (or its argmax)
+        own = tokens.clamp_max(self.mask_index - 1)
+        decoded = self.table[own]  # B, 196, C*16*16
+        probs_m = probs[masked]
+        decoded[masked] = self.table[probs_m.argmax(-1)] if self.decode == 'argmax' else probs_m @ self.table
+        out = patches_to_map(decoded.view(B, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
+        # goal likelihood: the marginal probability of the goal layer (always the expectation)
+        g = goals.clamp_min(1)
+        goal_table = self.table.view(-1, NUM_LAYERS, PATCH * PATCH)  # V, C, 256
+        gl = goal_table[own, g.view(B, 1)]  # B, 196, 256
+        for goal in g.unique().tolist():
+            rows = masked & (g == goal).view(B, 1)
+            gl[rows] = probs[rows] @ goal_table[:, goal]
+        gl = patches_to_map(gl.view(B, GRID, GRID, 1, PATCH, PATCH))[:, 0]
+        return out, torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+
+    @torch.no_grad()
+    def context_logits(self, layers, observed, goals, conditional: bool = True):
+        """The context decoder's per-layer logits (its offsets included) before paste-back, and the
+        goal likelihood; tensors as patch_decode. Needs a context decoder."""
+        out, gl = self.patch_decode(layers, observed, goals, conditional)
+        nearest = torch.from_numpy(nearest_fill(layers.numpy(), observed.numpy()))
+        return self.context(out, layers, observed, nearest, gl,
+                            goals if conditional else torch.full_like(goals, -1)), gl
+
+    @torch.no_grad()
+    def complete_windows(self, layers, observed, goals, conditional: bool = True):
+        """layers (B, 16, 224, 224) in [0, 1], observed (B, 224, 224) bool, goals (B,) layer 1..15
+        or -1. Returns numpy (probs (B, 16, 224, 224) float32, goal_likelihood (B, 224, 224) float32)."""
+        layers = torch.as_tensor(np.asarray(layers), dtype=torch.float32)
+        observed = torch.as_tensor(np.asarray(observed, dtype=bool))
+        goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
+        B = layers.shape[0]
+        if self.context_active:
+            logits, gl = self.context_logits(layers, observed, goals, conditional)
+            out = torch.sigmoid(logits)
+        else:
+            out, gl = self.patch_decode(layers, observed, goals, conditional)
+        # paste-back: observed cells are the input
+        out = torch.where(observed.unsqueeze(1), layers, out)
+        g = goals.clamp_min(1)
+        goal_layer = layers[torch.arange(B), g]
+        gl = torch.where(observed, goal_layer * (goals >= 1).view(B, 1, 1), gl)
+        return out.numpy(), gl.numpy()
+
+
+def merge_goals(probs: np.ndarray, likelihood: np.ndarray):
+    """Results of one window for several goals, (G, 16, H, W) and (G, H, W) -> one (16, H, W), (H, W):
+    per cell, the run whose own goal is most likely there gives the layers (per-pixel argmax)."""
+    best = likelihood.argmax(0)
+    merged = np.take_along_axis(probs, best[None, None], 0)[0]
+    return merged, np.take_along_axis(likelihood, best[None], 0)[0]

@@ -1,0 +1,131 @@
+"""Every user-facing default of fastmap_ros, with its range and one line of help: the one home that
+the node's parameter declarations, the command lines' options and params/completer.yaml come from
+(test/test_settings.py checks the YAML and the node against it).
+
+This module imports nothing of the package, so every layer may read it.
+"""
+from dataclasses import dataclass
+
+INPUT_TOPIC = '/fastmap/semantic_map'
+GOAL_TOPIC = '/fastmap/goal'
+OUTPUT_PREFIX = '/fastmap'
+BACKENDS = ('auto', 'torch', 'onnx', 'onnx-int8')
+INPUT_FORMATS = ('labels', 'layers')
+DURABILITIES = ('volatile', 'transient_local')
+
+
+@dataclass(frozen=True)
+class Setting:
+    name: str  # the node's parameter name; command-line options are --name-with-dashes
+    default: object
+    help: str
+    lo: object = None  # numeric range, inclusive (None: unbounded on that side)
+    hi: object = None
+    choices: tuple = None  # the allowed values of a string setting
+    runtime: bool = False  # the node applies a new value while it runs
+    node_only: bool = False  # a node parameter only (transport), not an option of the offline tools
+
+    def check(self, value):
+        """-> value; ValueError naming the setting and what it allows when it is out of range."""
+        if self.choices is not None and value not in self.choices:
+            raise ValueError(f'{self.name} must be one of {self.choices}, not {value!r}')
+        if self.lo is not None and value < self.lo or self.hi is not None and value > self.hi:
+            raise ValueError(f'{self.name} must be in {self.lo}..{self.hi}, got {value!r}')
+        return value
+
+
+SETTINGS = (
+    Setting('model_path', '', 'FastMap model (.safetensors); empty: the shipped default.'),
+    Setting('threads', 2, 'CPU threads for inference.', lo=1, hi=64),
+    Setting('backend', 'auto',
+            'Inference backend: torch, onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or auto '
+            '(fastest that passes the accuracy gate). An ONNX export not cached yet is made in a child '
+            'process (the node runs on torch meanwhile) and cached beside the model.', choices=BACKENDS),
+    Setting('context_decoder', True,
+            "true: decode masked cells with the model file's context decoder, which also sees the "
+            'observed cells around each patch and their nearest fill (no effect with a model that has '
+            "none); false: the tokenizer's patch decoder only, as in the paper.", runtime=True),
+    Setting('input_format', 'labels',
+            'labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one '
+            '0..100 percent grid per layer on input_topic/<layer>.', choices=INPUT_FORMATS),
+    Setting('input_topic', INPUT_TOPIC, 'Input map topic (or the layer topics\' prefix).'),
+    Setting('goal_topic', GOAL_TOPIC, 'std_msgs/String goal category names.'),
+    Setting('output_prefix', OUTPUT_PREFIX, 'Prefix of the output topics and the service.'),
+    Setting('input_durability', 'volatile',
+            'Input QoS durability: volatile, or transient_local for latched map publishers.',
+            choices=DURABILITIES, node_only=True),
+    Setting('publish_layers', False, 'Also publish completed_map/<layer> percent grids.'),
+    Setting('window_overlap', 0.25, 'Share of overlap between neighbouring 224 x 224 model windows.',
+            lo=0.0, hi=0.75, runtime=True),
+    Setting('likelihood_smoothing', 0.0,
+            'Gaussian sigma (cells) applied to the goal likelihood in unobserved space; 0 = off.',
+            lo=0.0, hi=20.0, runtime=True),
+    Setting('goal', '',
+            'Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime changes '
+            'the goal like a goal_topic message (the latest of the two wins).', runtime=True),
+    Setting('max_cells', 2_000_000,
+            "Largest input map (width * height cells) accepted, also once resampled to the model's "
+            '5 cm cells (about 1 kB of memory per cell was measured).', lo=1, hi=2**31 - 1),
+    Setting('max_partial_sets', 8,
+            'Layer sets (input_format layers) waiting for their remaining layers; older ones are '
+            'given up.', lo=1, hi=1024),
+)
+BY_NAME = {s.name: s for s in SETTINGS}
+
+
+def default(name: str):
+    return BY_NAME[name].default
+
+
+def option(name: str) -> str:
+    """The command-line option of a setting: 'window_overlap' -> '--window-overlap'."""
+    return '--' + name.replace('_', '-')
+
+
+def add_options(ap, names, **overrides):
+    """argparse options for the named settings, with their defaults, ranges and help; overrides:
+    name -> dict of add_argument keywords to use instead."""
+    for name in names:
+        s = BY_NAME[name]
+        kwargs = {'default': s.default, 'help': f'{s.help} (default: %(default)s)'}
+        if isinstance(s.default, bool):
+            kwargs.update(action='store_true' if not s.default else 'store_false')
+            kwargs['help'] = s.help
+        else:
+            kwargs['type'] = type(s.default)
+            if s.choices:
+                kwargs['choices'] = s.choices
+        kwargs.update(overrides.get(name, {}))
+        ap.add_argument(option(name), dest=name, **kwargs)
+
+
+def check_args(ap, args, names):
+    """ap.error() for a parsed option out of its setting's range."""
+    for name in names:
+        try:
+            BY_NAME[name].check(getattr(args, name))
+        except ValueError as e:
+            ap.error(str(e).replace(name, option(name), 1))
+
+
+def params_yaml(node_name: str = 'completer') -> str:
+    """params/completer.yaml as generated from SETTINGS (`python -m fastmap_ros.settings`)."""
+    import json
+    import textwrap
+    lines = ['# Parameters of the `completer` node with their defaults, generated from fastmap_ros/settings.py',
+             '# (python -m fastmap_ros.settings > params/completer.yaml). Everything here is optional:',
+             '#   ros2 run fastmap_ros completer --ros-args --params-file params/completer.yaml',
+             f'{node_name}:', '  ros__parameters:']
+    for s in SETTINGS:
+        bounds = f' Range {s.lo}..{s.hi}.' if s.lo is not None else ''
+        choices = f' One of: {", ".join(s.choices)}.' if s.choices else ''
+        runtime = ' Settable at runtime.' if s.runtime else ''
+        for line in textwrap.wrap(s.help + choices + bounds + runtime, 96):
+            lines.append(f'    # {line}')
+        lines.append(f'    {s.name}: {json.dumps(s.default)}')
+    lines.append("    # layer_names: [floor, chair, ...]   # default: the model's 16 layer names")
+    return '\n'.join(lines) + '\n'
+
+
+if __name__ == '__main__':
+    print(params_yaml(), end='')

@@ -1,0 +1,163 @@
+"""`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap with
+the paper's patch decoder only (where the model has a context decoder), FastMap without
+object-aware masking, FastMap-VQVAE, nearest-observed fill and observed-only on the same cases;
+plus reference rows that are not methods: the decoders' ceilings, the masked patches decoded from
+the ground truth's own tokens (what a transformer that predicts every token right would score)."""
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+import torch
+
+from fastmap_ros.runtime.nearest import nearest_fill
+from fastmap_ros.training.baselines import nearest_observed_fill, observed_only
+from fastmap_ros.model.checkpoint import DEFAULT_MODEL, read_metadata, WEIGHTS_DIR
+from fastmap_ros.training.data import load_floors, objmask50_cases
+from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
+from fastmap_ros.model.layers import GRID, NUM_LAYERS, PATCH
+from fastmap_ros.model.tokenizer import patches_to_map
+from fastmap_ros.training.metrics import ObjMaskMetrics
+
+# trained like the default but with random masks only and no goal token (not installed with the wheel)
+ABLATION_MODEL = os.path.join(WEIGHTS_DIR, 'ablation', 'fastmap_wo_obmask.safetensors')
+# the default with a 512-entry VQ-VAE tokenizer in place of the BitVAE (params/fastmap_vqvae.yaml; not installed)
+VQVAE_MODEL = os.path.join(WEIGHTS_DIR, 'ablation', 'fastmap_vqvae.safetensors')
+GIBSON_MAPS = os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz')
+COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR',
+           'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
+
+
+def model_predictor(model: FastMap, conditional: bool):
+    def run(layers, observed, goal):
+        p, g = model.complete_windows(layers[None], observed[None], [goal], conditional=conditional)
+        return p[0], g[0]
+    return run
+
+
+def token_ceiling(model: FastMap, context: bool = False):
+    """Oracle reference (needs the truth): every patch's true token decoded by the patch table, then
+    (context) through the context decoder with that decode's goal layer as goal likelihood;
+    observed cells pasted back. The goal likelihood is the goal layer of the result."""
+    @torch.no_grad()
+    def run(layers, observed, goal, truth):
+        tokens = model.tokenizer.encode(torch.as_tensor(truth[None].astype(np.float32)))
+        decoded = patches_to_map(model.table[tokens].view(1, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
+        if context:
+            lay, obs = torch.from_numpy(layers[None]), torch.from_numpy(observed[None])
+            nearest = torch.from_numpy(nearest_fill(layers[None], observed[None]))
+            decoded = torch.sigmoid(model.context(decoded, lay, obs, nearest, decoded[:, goal], torch.tensor([goal])))
+        probs = np.where(observed[None], layers, decoded[0].numpy())
+        return probs.astype(np.float32), probs[goal]
+    return run
+
+
+def evaluate(predictor, cases, oracle: bool = False) -> dict:
+    """oracle: the predictor also takes the case's truth (reference rows only)."""
+    metrics = ObjMaskMetrics()
+    elapsed = 0.0
+    for c in cases:
+        layers = c.layers.astype(np.float32)
+        t = time.perf_counter()
+        probs, likelihood = (predictor(layers, c.observed, c.goal, c.truth) if oracle
+                             else predictor(layers, c.observed, c.goal))
+        elapsed += time.perf_counter() - t
+        metrics.add(c.truth, c.observed, c.goal, probs, likelihood)
+    out = metrics.summary()
+    out['ms_per_map'] = 1000 * elapsed / max(1, len(cases))
+    return out
+
+
+def add_tuning_args(ap: argparse.ArgumentParser):
+    """The options of the scripts that compare or fit models on tuning cases of the held-out floors
+    (seed 1 by default, not the seed-0 cases the README reports)."""
+    ap.add_argument('--maps', default=GIBSON_MAPS)
+    ap.add_argument('--cases', type=int, default=200)
+    ap.add_argument('--seed', type=int, default=1)
+    ap.add_argument('--threads', type=int, default=2)
+
+
+def tuning_cases(args, model_path: str):
+    """-> (the model file's val_floors, objmask50 cases from them per add_tuning_args' options)."""
+    val = json.loads(read_metadata(model_path)['config'])['train']['val_floors']
+    return val, objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
+
+
+TUNING_COLUMNS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
+
+
+def tuning_row(name: str, r: dict) -> str:
+    """One markdown row of TUNING_COLUMNS, as the tuning scripts print them."""
+    return f'| {name} | ' + ' | '.join(f'{r[k]:.2f}' for k in TUNING_COLUMNS) + ' |'
+
+
+def format_table(rows: dict) -> str:
+    head = ['method'] + list(COLUMNS) + ['ms/map', 'size']
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for name, r in rows.items():
+        cells = [f'{r[k]:.2f}' for k in COLUMNS] + [f'{r["ms_per_map"]:.1f}', r.get('size', '-')]
+        lines.append('| ' + ' | '.join([name] + cells) + ' |')
+    return '\n'.join(lines)
+
+
+def _size(model: FastMap) -> str:
+    return f'{model.size_bytes / 1e6:.1f} MB / {model.num_params / 1e6:.2f} M'
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog='python -m fastmap_ros eval', description=__doc__)
+    ap.add_argument('--maps', default=GIBSON_MAPS)
+    ap.add_argument('--floors', default=None,
+                    help="comma-separated floors (default: the model's held-out val_floors; 'all' for every floor)")
+    ap.add_argument('--cases', type=int, default=300)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--model', default=DEFAULT_MODEL)
+    ap.add_argument('--ablation-model', default=ABLATION_MODEL,
+                    help='FastMap trained with random masks only (row skipped if the file is missing)')
+    ap.add_argument('--vqvae-model', default=VQVAE_MODEL,
+                    help='FastMap-VQVAE: a VQ-VAE tokenizer in place of the BitVAE (row skipped if missing)')
+    ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
+    ap.add_argument('--threads', type=int, default=None)
+    ap.add_argument('--json', default=None, help='also write the rows as JSON here')
+    args = ap.parse_args(argv)
+    if args.floors == 'all':
+        names = None
+    elif args.floors:
+        names = args.floors.split(',')
+    else:
+        names = json.loads(read_metadata(args.model)['config'])['train']['val_floors']
+    floors = load_floors(args.maps, names=names)
+    cases = objmask50_cases(floors, args.cases, args.seed)
+    print(f'objmask50: {len(cases)} cases from {sorted(floors)} (seed {args.seed})')
+    rows = {}
+    model = FastMap(args.model, threads=args.threads, decode=args.decode)
+    rows['FastMap'] = evaluate(model_predictor(model, True), cases)
+    rows['FastMap']['size'] = _size(model)
+    if model.context is not None:
+        model.use_context = False
+        rows['FastMap, patch decoder only'] = evaluate(model_predictor(model, True), cases)
+        rows['FastMap, patch decoder only']['size'] = _size(model)
+        model.use_context = True
+    if args.ablation_model and os.path.exists(args.ablation_model):
+        ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode)
+        rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)
+        rows['FastMap w/o ObMask']['size'] = _size(ablation)
+    if args.vqvae_model and os.path.exists(args.vqvae_model):
+        vqvae = FastMap(args.vqvae_model, threads=args.threads, decode=args.decode)
+        rows['FastMap-VQVAE'] = evaluate(model_predictor(vqvae, True), cases)
+        rows['FastMap-VQVAE']['size'] = _size(vqvae)
+    rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
+    rows['observed-only'] = evaluate(observed_only, cases)
+    rows['(ceiling: true tokens)'] = evaluate(token_ceiling(model), cases, oracle=True)
+    rows['(ceiling: true tokens)']['size'] = 'oracle'
+    if model.context is not None:
+        rows['(ceiling: true tokens, context decoder)'] = evaluate(token_ceiling(model, True), cases, oracle=True)
+        rows['(ceiling: true tokens, context decoder)']['size'] = 'oracle'
+    print(format_table(rows))
+    print('(ceiling: ...) rows are not methods: the masked patches decoded from the ground '
+          "truth's own tokens by the patch table (and then the context decoder), what a transformer "
+          'that predicts every token right would give these decoders.')
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(rows, f, indent=1)

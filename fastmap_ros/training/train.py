@@ -1,0 +1,406 @@
+"""`python -m fastmap_ros train`: BitVAE tokenizer, then token dataset, then mask transformer; then
+(`--stage context`, from a trained model file) the context decoder with both of them frozen.
+
+Every stage checkpoints into the run directory and resumes from it when started again."""
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from fastmap_ros.runtime.nearest import nearest_fill
+from fastmap_ros.model.checkpoint import build_tokenizer, build_transformer, load_model, save_model
+from fastmap_ros.model.config import load_config
+from fastmap_ros.model.context_decoder import ContextDecoder, masked_loss
+from fastmap_ros.training.data import (load_floors, objmask50_cases, patch_mask_to_cells, patch_presence,
+                                       training_windows)
+from fastmap_ros.model.layers import LAYER_NAMES, NUM_LAYERS
+from fastmap_ros.training.masking import draw_goal, make_mask, mask_ratio
+from fastmap_ros.model.tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
+from fastmap_ros.model.vq_tokenizer import VQVAE
+
+VARIANTS = ('objmask', 'random')
+
+
+def _lr(step, total, base, warmup=100):
+    if step < warmup:
+        return base * (step + 1) / warmup
+    return base * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
+
+
+def _steps(opt, start: int, total: int, base_lr: float, desc: str, warmup: int = 100):
+    """The steps of a run from `start` (a resumed checkpoint) to `total`: each one's learning rate is
+    set (warm-up, then cosine) and it is counted on a progress bar. Yields (number of the step once
+    done, the bar)."""
+    bar = tqdm(total=total, initial=start, desc=desc, dynamic_ncols=True, mininterval=5)
+    for step in range(start, total):
+        for g in opt.param_groups:
+            g['lr'] = _lr(step, total, base_lr, warmup)
+        bar.update(1)
+        yield step + 1, bar
+    bar.close()
+
+
+def _save_state(path, step, modules: dict, opt, extra=None):
+    state = {'step': torch.tensor(step), 'optimizer': opt.state_dict()}
+    for name, m in modules.items():
+        state[name] = m.state_dict()
+    state['extra'] = json.dumps(extra or {})
+    torch.save(state, path + '.tmp')
+    os.replace(path + '.tmp', path)
+
+
+def _load_state(path, modules: dict, opt):
+    if not os.path.exists(path):
+        return 0, {}
+    # weights_only: resume state is plain tensors and dicts, never arbitrary pickled objects
+    state = torch.load(path, weights_only=True)
+    for name, m in modules.items():
+        m.load_state_dict(state[name])
+    opt.load_state_dict(state['optimizer'])
+    return int(state['step']), json.loads(state['extra'])
+
+
+def _log(run_dir, record):
+    with open(os.path.join(run_dir, 'train_log.jsonl'), 'a') as f:
+        f.write(json.dumps(record) + '\n')
+
+
+def _patch_batch(windows, rng, empty_keep, count=None):
+    """Windows -> (N, C, 16, 16) float patches: every non-empty patch and a share of empty ones,
+    then resampled to exactly `count` patches (fixed shapes keep oneDNN from re-planning each step)."""
+    x = torch.from_numpy(np.stack(windows)).float()
+    p = map_to_patches(x).reshape(-1, NUM_LAYERS, 16, 16)
+    nonempty = p.flatten(1).any(1).numpy()
+    keep = np.flatnonzero(nonempty | (rng.random(len(nonempty)) < empty_keep))
+    if count is not None:
+        keep = rng.choice(keep, size=count, replace=len(keep) < count)
+    return p[torch.from_numpy(keep)]
+
+
+def patch_iou(tokenizer, patches, threshold=0.5):
+    """Per-layer reconstruction IoU over a set of patches: {layer_name: iou or None}."""
+    with torch.no_grad():
+        inter = torch.zeros(NUM_LAYERS)
+        union = torch.zeros(NUM_LAYERS)
+        table = tokenizer.patch_table() >= threshold  # decoding is this table, for both tokenizers
+        for chunk in patches.split(2048):
+            pred = table[tokenizer.encode(chunk).flatten()]
+            t = chunk > 0.5
+            inter += (pred & t).sum((0, 2, 3)).float()
+            union += (pred | t).sum((0, 2, 3)).float()
+    return {n: (float(i / u) if u > 0 else None) for n, i, u in zip(LAYER_NAMES, inter, union)}
+
+
+def train_tokenizer(cfg, train_floors, val_floors, run_dir):
+    tc = cfg['train']['tokenizer']
+    rng = np.random.default_rng(cfg['train']['seed'])
+    torch.manual_seed(cfg['train']['seed'])
+    model = build_tokenizer(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc['lr'], weight_decay=0.0)
+    ckpt = os.path.join(run_dir, 'tokenizer_state.pt')
+    step, _ = _load_state(ckpt, {'model': model}, opt)
+    rng = np.random.default_rng(cfg['train']['seed'] + step)  # a resumed run draws fresh windows
+    val = _patch_batch(list(training_windows(val_floors, np.random.default_rng(123), 24)),
+                       np.random.default_rng(0), 0.05)
+    total = tc['steps']
+    model.train()
+    for step, bar in _steps(opt, step, total, tc['lr'], 'tokenizer'):
+        patches = _patch_batch(list(training_windows(train_floors, rng, tc['batch_windows'])), rng,
+                               tc['empty_keep'], tc['batch_patches'])
+        if isinstance(model, VQVAE):
+            features = model.features(patches)
+            codes, vq_loss, index = model.quantizer(features)
+            loss, bce, iou = reconstruction_loss(model.decode_patches(codes), patches)
+            loss = loss + vq_loss
+        else:
+            features = model.encoder(patches).reshape(-1, model.num_bits)
+            loss, bce, iou = reconstruction_loss(model.decode_patches(binarize(features)), patches)
+            loss = loss + tc['entropy_weight'] * code_entropy_loss(features, tc['entropy_temperature'])
+            # commitment (as MaskBit's lookup-free quantizer): keeps features near +-1, where the
+            # straight-through gradient is faithful
+            loss = loss + tc['commitment_weight'] * (features - torch.sign(features).detach()).pow(2).mean()
+            index = bits_to_index(features)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if isinstance(model, VQVAE) and step % tc.get('restart_every', 50) == 0 and step < 0.75 * total:
+            model.quantizer.restart_unused(features)
+        bar.set_postfix(loss=f'{loss.item():.3f}', codes=len(torch.unique(index)),
+                        bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}')
+        if step % cfg['train']['checkpoint_every'] == 0 or step == total:
+            model.eval()
+            ious = patch_iou(model, val)
+            model.train()
+            _log(run_dir, {'stage': 'tokenizer', 'step': step, 'loss': loss.item(), 'val_iou': ious,
+                           'time': time.time()})
+            _save_state(ckpt, step, {'model': model}, opt)
+    model.eval()
+    return model
+
+
+def build_token_dataset(tokenizer, floors, count, seed, path):
+    """Encode `count` random windows: tokens (N, 196) int16, presence (N, 196, C), counts (N, C)."""
+    if os.path.exists(path):
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    rng = np.random.default_rng(seed)
+    tokens, presence, counts = [], [], []
+    batch = []
+
+    def flush():
+        x = torch.from_numpy(np.stack(batch)).float()
+        with torch.no_grad():
+            tokens.append(tokenizer.encode(x).numpy().astype(np.int16))
+        batch.clear()
+
+    for win in tqdm(training_windows(floors, rng, count), total=count, desc='tokens', mininterval=5):
+        presence.append(patch_presence(win))
+        counts.append(win.reshape(NUM_LAYERS, -1).sum(1).astype(np.int32))
+        batch.append(win)
+        if len(batch) == 64:
+            flush()
+    if batch:
+        flush()
+    data = {'tokens': np.concatenate(tokens), 'presence': np.stack(presence), 'counts': np.stack(counts)}
+    np.savez(path + '.tmp.npz', **data)
+    os.replace(path + '.tmp.npz', path)
+    return data
+
+
+def transformer_batch(data, idx, ratio, rng, p_object, p_uncond, mask_index):
+    """Inputs, targets and loss mask for one step. Returns (tokens_in, goal, target, masked)."""
+    tokens = data['tokens'][idx].astype(np.int64)
+    goals = np.full(len(idx), -1, dtype=np.int64)
+    masks = np.zeros(tokens.shape, dtype=bool)
+    for r, i in enumerate(idx):
+        goal, mask_goal = draw_goal(data['counts'][i], rng, p_object, p_uncond)
+        masks[r] = make_mask(data['presence'][i], ratio, mask_goal, rng)
+        goals[r] = goal
+    tokens_in = np.where(masks, mask_index, tokens)
+    return (torch.from_numpy(tokens_in), torch.from_numpy(goals), torch.from_numpy(tokens),
+            torch.from_numpy(masks))
+
+
+def masked_accuracy(model, data, seed=0, ratio=0.5, batch=64):
+    """Token accuracy on masked positions with objmask-style masks (goal given), fixed seed."""
+    rng = np.random.default_rng(seed)
+    right = total = 0
+    with torch.no_grad():
+        for s in range(0, len(data['tokens']), batch):
+            idx = np.arange(s, min(s + batch, len(data['tokens'])))
+            x, g, y, m = transformer_batch(data, idx, ratio, rng, 1.0, 0.0, model.mask_index)
+            pred = model(x, g).argmax(-1)
+            right += int((pred == y)[m].sum())
+            total += int(m.sum())
+    return right / max(1, total)
+
+
+def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenizer=None):
+    """init: a transformer to start from (fine-tuning) when the run has no checkpoint yet;
+    tokenizer: saved with the per-checkpoint model files (train.transformer.snapshots)."""
+    tc = cfg['train']['transformer']
+    p_object, p_uncond = (tc['p_object_mask'], tc['p_unconditional']) if variant == 'objmask' else (0.0, 1.0)
+    torch.manual_seed(cfg['train']['seed'])
+    model = build_transformer(cfg)
+    if init is not None:
+        model.load_state_dict(init.state_dict())
+    decay = [p for n, p in model.named_parameters() if p.dim() >= 2 and 'emb' not in n]
+    no_decay = [p for n, p in model.named_parameters() if not (p.dim() >= 2 and 'emb' not in n)]
+    opt = torch.optim.AdamW([{'params': decay, 'weight_decay': tc['weight_decay']},
+                             {'params': no_decay, 'weight_decay': 0.0}], lr=tc['lr'], betas=(0.9, 0.98))
+    ckpt = os.path.join(run_dir, f'transformer_{variant}_state.pt')
+    step, _ = _load_state(ckpt, {'model': model}, opt)
+    rng = np.random.default_rng(cfg['train']['seed'] + 1000 + step)
+    total, n = tc['steps'], len(data['tokens'])
+    model.train()
+    for step, bar in _steps(opt, step, total, tc['lr'], f'transformer[{variant}]', warmup=200):
+        ratio = mask_ratio(step - 1, total, rng)
+        idx = rng.integers(0, n, tc['batch'])
+        x, goal, y, m = transformer_batch(data, idx, ratio, rng, p_object, p_uncond, model.mask_index)
+        logits = model(x, None if variant == 'random' else goal)
+        loss = F.cross_entropy(logits[m], y[m])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        bar.set_postfix(loss=f'{loss.item():.3f}', ratio=f'{ratio:.2f}')
+        if step % cfg['train']['checkpoint_every'] == 0 or step == total:
+            model.eval()
+            acc = masked_accuracy(model, val_data)
+            model.train()
+            _log(run_dir, {'stage': f'transformer_{variant}', 'step': step, 'loss': loss.item(),
+                           'val_masked_acc': acc, 'time': time.time()})
+            _save_state(ckpt, step, {'model': model}, opt)
+            if tc.get('snapshots') and tokenizer is not None:
+                # a model file per checkpoint, to pick one on the validation floors afterwards
+                model.eval()
+                save_model(os.path.join(run_dir, f'fastmap_{variant}_step{step}.safetensors'), cfg,
+                           tokenizer, model, {'variant': variant, 'step': step})
+                model.train()
+    model.eval()
+    return model
+
+
+def context_batch(fastmap, floors, rng, count, p_object, p_uncond, ratios=(0.2, 0.75)):
+    """One step of context-decoder inputs: random windows masked as in transformer training (goal
+    patches plus random ones, ratio uniform in `ratios`), completed by the frozen FastMap.
+    Returns (decoder inputs tuple, truth (B, C, H, W), masked (B, H, W))."""
+    windows, observed, goals = [], [], []
+    for win in training_windows(floors, rng, count):
+        goal, mask_goal = draw_goal(win.reshape(NUM_LAYERS, -1).sum(1), rng, p_object, p_uncond)
+        mask = make_mask(patch_presence(win), rng.uniform(*ratios), mask_goal, rng)
+        windows.append(win)
+        observed.append(~patch_mask_to_cells(mask))
+        goals.append(goal)
+    truth = torch.from_numpy(np.stack(windows)).float()
+    obs = torch.from_numpy(np.stack(observed))
+    goals = torch.tensor(goals, dtype=torch.int64)
+    layers = truth * obs.unsqueeze(1)
+    decoded, likelihood = fastmap.patch_decode(layers, obs, goals)
+    nearest = torch.from_numpy(nearest_fill(layers.numpy(), obs.numpy()))
+    return (decoded, layers, obs, nearest, likelihood, goals), truth, ~obs
+
+
+def validate_context(fastmap, module, cases):
+    """objmask50 metrics of FastMap with `module` as its context decoder on fixed cases."""
+    from fastmap_ros.training.evaluate import evaluate, model_predictor
+    fastmap.context, fastmap.use_context = module, True
+    try:
+        return evaluate(model_predictor(fastmap, True), cases)
+    finally:
+        fastmap.context, fastmap.use_context = None, False
+
+
+def train_context(cfg, init_path, train_floors, val_floors, run_dir):
+    """The context decoder on the frozen tokenizer and transformer of the model file init_path;
+    a model file per checkpoint (RUN_DIR/fastmap_context_step<N>.safetensors)."""
+    from fastmap_ros.runtime.inference import FastMap
+    cc = cfg['train']['context']
+    torch.manual_seed(cfg['train']['seed'])
+    fastmap = FastMap(init_path, use_context=False)
+    module = ContextDecoder(**cfg['context_decoder'])
+    if cc.get('from_init'):  # fine-tuning: start from the init file's context decoder (not its offsets)
+        if fastmap.context is None:
+            raise SystemExit(f'train.context.from_init: {init_path} has no context decoder')
+        module.load_state_dict(fastmap.context.state_dict())
+    fastmap.context = None
+    opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
+    ckpt = os.path.join(run_dir, 'context_state.pt')
+    step, _ = _load_state(ckpt, {'model': module}, opt)
+    rng = np.random.default_rng(cfg['train']['seed'] + 2000 + step)
+    # tuning cases: the validation floors with seed 1 (the eval table uses seed 0)
+    cases = objmask50_cases({i: f for i, f in enumerate(val_floors)}, cc['val_cases'], seed=1)
+    total = cc['steps']
+    module.train()
+    for step, bar in _steps(opt, step, total, cc['lr'], 'context'):
+        inputs, truth, masked = context_batch(fastmap, train_floors, rng, cc['batch'],
+                                              cc['p_object_mask'], cc['p_unconditional'])
+        loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[-1])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
+        opt.step()
+        bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
+                        goal=f'{goal_iou.item():.3f}')
+        if step % cc['checkpoint_every'] == 0 or step == total:
+            module.eval()
+            val = validate_context(fastmap, module, cases)
+            module.train()
+            _log(run_dir, {'stage': 'context', 'step': step, 'loss': loss.item(),
+                           'val': {k: v for k, v in val.items() if k != 'masked_iou_per_layer'},
+                           'time': time.time()})
+            _save_state(ckpt, step, {'model': module}, opt)
+            module.eval()
+            save_model(os.path.join(run_dir, f'fastmap_context_step{step}.safetensors'), cfg,
+                       fastmap.tokenizer, fastmap.transformer,
+                       {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
+                       context=module)
+            module.train()
+    module.eval()
+    return fastmap, module
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog='python -m fastmap_ros train', description=__doc__)
+    ap.add_argument('--config', default=os.path.join('params', 'fastmap_default.yaml'))
+    ap.add_argument('--maps', default=os.path.join('..', 'shared', 'data', 'gibson', 'train_maps.npz'))
+    ap.add_argument('--run-dir', default=os.path.join('runs', 'default'))
+    ap.add_argument('--variant', choices=VARIANTS, default='objmask',
+                    help='objmask: object-aware masking + goal token; random: random masks only, no goal')
+    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context'), default='all',
+                    help='context: the context decoder on the frozen model of --init')
+    ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
+    ap.add_argument('--init', default=None,
+                    help='fine-tune: take the tokenizer and the starting transformer from this model file '
+                         '(its architecture must match the config)')
+    ap.add_argument('--output', default=None, help='model file to write (default: RUN_DIR/fastmap_VARIANT.safetensors)')
+    args = ap.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    # denormal floats made the context decoder's backward pass 4x slower once trained; the setting
+    # is process-wide (thread state), so it is undone when training returns
+    torch.set_flush_denormal(True)
+    try:
+        return _train(args)
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _train(args):
+    cfg = load_config(args.config)
+    os.makedirs(args.run_dir, exist_ok=True)
+    val_names = cfg['train']['val_floors']
+    train = list(load_floors(args.maps, exclude=val_names).values())
+    val = list(load_floors(args.maps, names=val_names).values())
+    t0 = time.time()
+    tok_path = os.path.join(args.run_dir, 'tokenizer_state.pt')
+    init = None
+    if args.stage == 'context':
+        if not args.init:
+            raise SystemExit('--stage context needs --init MODEL (the tokenizer and transformer to keep)')
+        init_cfg = load_model(args.init)[0]
+        for part in ('tokenizer', 'transformer'):
+            if init_cfg[part] != cfg[part]:
+                raise SystemExit(f'--init {args.init}: its {part} {init_cfg[part]} differs from '
+                                 f'the config\'s {cfg[part]}')
+        fastmap, module = train_context(cfg, args.init, train, val, args.run_dir)
+        out = args.output or os.path.join(args.run_dir, 'fastmap_context.safetensors')
+        save_model(out, cfg, fastmap.tokenizer, fastmap.transformer,
+                   {**fastmap.info, 'context_from': os.path.basename(args.init),
+                    'context_trained_on': f'{args.maps} minus {val_names}',
+                    'context_train_seconds_this_invocation': round(time.time() - t0)}, context=module)
+        print(f'wrote {out}')
+        return
+    if args.init:
+        if args.stage != 'transformer':
+            raise SystemExit('--init needs --stage transformer (the tokenizer comes from the model file)')
+        init_cfg, tokenizer, init, _ = load_model(args.init)
+        for part in ('tokenizer', 'transformer'):
+            if init_cfg[part] != cfg[part]:
+                raise SystemExit(f'--init {args.init}: its {part} {init_cfg[part]} differs from '
+                                 f'the config\'s {cfg[part]}')
+    elif args.stage in ('all', 'tokenizer') or not os.path.exists(tok_path):
+        tokenizer = train_tokenizer(cfg, train, val, args.run_dir)
+    else:
+        tokenizer = build_tokenizer(cfg)
+        tokenizer.load_state_dict(torch.load(tok_path, weights_only=True)['model'])
+        tokenizer.eval()
+    if args.stage == 'tokenizer':
+        return
+    tc = cfg['train']['transformer']
+    data = build_token_dataset(tokenizer, train, tc['dataset_windows'], cfg['train']['seed'] + 7,
+                               os.path.join(args.run_dir, 'tokens_train.npz'))
+    val_data = build_token_dataset(tokenizer, val, 1024, 99, os.path.join(args.run_dir, 'tokens_val.npz'))
+    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant, init, tokenizer)
+    out = args.output or os.path.join(args.run_dir, f'fastmap_{args.variant}.safetensors')
+    info = {'variant': args.variant, 'trained_on': f'{args.maps} minus {val_names}',
+            **({'fine_tuned_from': os.path.basename(args.init)} if args.init else {}),
+            'train_seconds_this_invocation': round(time.time() - t0), 'threads': torch.get_num_threads()}
+    save_model(out, cfg, tokenizer, model, info)
+    print(f'wrote {out}')
