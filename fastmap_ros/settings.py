@@ -63,9 +63,32 @@ SETTINGS = (
     Setting('goal', '',
             'Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime changes '
             'the goal like a goal_topic message (the latest of the two wins).', runtime=True),
+    Setting('reuse_windows', True,
+            "Keep the previous map's windows and recompute only those whose input cells changed "
+            '(same geometry, goal and settings); the result equals a full recompute.'),
     Setting('max_cells', 2_000_000,
             "Largest input map (width * height cells) accepted, also once resampled to the model's "
             '5 cm cells (about 1 kB of memory per cell was measured).', lo=1, hi=2**31 - 1),
+    Setting('publish_goal_pose', True,
+            'Publish goal_pose (geometry_msgs/PoseStamped: where to drive to find the goal) and '
+            'frontiers (geometry_msgs/PoseArray, best first) with each completion that has a goal.',
+            node_only=True),
+    Setting('robot_pose_topic', '/fastmap/robot_pose',
+            'Optional geometry_msgs/PoseStamped of the robot in the map frame; goal poses are ranked by '
+            'path length from it (without it: from the most likely goal region).', node_only=True),
+    Setting('goal_gain_m', 5.0,
+            'Goal pose score: metres of path that a frontier with a certain goal within '
+            'goal_gain_radius_m is worth.', lo=0.0, hi=100.0, runtime=True),
+    Setting('goal_gain_radius_m', 1.5,
+            "Goal pose score: a frontier's gain is the highest goal likelihood among unobserved cells "
+            'within this distance.', lo=0.05, hi=10.0, runtime=True),
+    Setting('goal_path_weight', 1.0,
+            'Goal pose score: weight of the path length (over known and predicted free cells) from a '
+            'frontier on to the most likely goal region, against the path from the robot (weight 1).',
+            lo=0.0, hi=10.0, runtime=True),
+    Setting('publish_images', True,
+            'Publish completed_map/image and goal_likelihood/image (sensor_msgs/Image rgb8, north up) '
+            'for RViz and Foxglove.', node_only=True),
     Setting('max_partial_sets', 8,
             'Layer sets (input_format layers) waiting for their remaining layers; older ones are '
             'given up.', lo=1, hi=1024),
@@ -87,16 +110,17 @@ def add_options(ap, names, **overrides):
     name -> dict of add_argument keywords to use instead."""
     for name in names:
         s = BY_NAME[name]
+        flag = option(name)
         kwargs = {'default': s.default, 'help': f'{s.help} (default: %(default)s)'}
-        if isinstance(s.default, bool):
-            kwargs.update(action='store_true' if not s.default else 'store_false')
-            kwargs['help'] = s.help
+        if isinstance(s.default, bool):  # --name switches an off setting on, --no-name an on one off
+            kwargs.update(action='store_false' if s.default else 'store_true', help=s.help)
+            flag = '--no-' + flag[2:] if s.default else flag
         else:
             kwargs['type'] = type(s.default)
             if s.choices:
                 kwargs['choices'] = s.choices
         kwargs.update(overrides.get(name, {}))
-        ap.add_argument(option(name), dest=name, **kwargs)
+        ap.add_argument(flag, dest=name, **kwargs)
 
 
 def check_args(ap, args, names):

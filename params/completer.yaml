@@ -38,6 +38,9 @@ completer:
     # Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime changes the
     # goal like a goal_topic message (the latest of the two wins). Settable at runtime.
     goal: ""
+    # Keep the previous map's windows and recompute only those whose input cells changed (same
+    # geometry, goal and settings); the result equals a full recompute.
+    reuse_windows: true
     # Largest input map (width * height cells) accepted, also once resampled to the model's 5 cm cells
     # (about 1 kB of memory per cell was measured). Range 1..2147483647.
     max_cells: 2000000

@@ -11,11 +11,14 @@ import time
 from pathlib import Path
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rcl_interfaces.srv import SetParameters
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
@@ -24,9 +27,12 @@ LIB = Path(sys.prefix) / 'lib' / 'fastmap_ros'
 LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DECOY = 'raise ImportError("the source tree shadowed the installed fastmap_ros")\n'
-# ROS domains for child processes: within the documented safe range 0..101, apart from the
-# test process's own domain (conftest: 1 + pid % 100)
+# ROS domains for child processes (and in-process nodes that need a domain of their own): within
+# the documented safe range 0..101, each handed out once, apart from the test process's own domain
+# (conftest: 1 + pid % 100); they start after it, so test sessions of other processes mostly differ
 _domains = itertools.count(1)
+DOMAINS = 101
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')  # this process's client and every child
 
 
 def executable(name: str) -> Path:
@@ -38,18 +44,46 @@ def executable(name: str) -> Path:
 
 def decoy_dir(tmp_path: Path) -> Path:
     """A working directory with a fastmap_ros/ package that fails on import."""
-    (tmp_path / 'fastmap_ros').mkdir(exist_ok=True)
+    (tmp_path / 'fastmap_ros').mkdir(parents=True, exist_ok=True)
     (tmp_path / 'fastmap_ros' / '__init__.py').write_text(DECOY)
     return tmp_path
 
 
 def fresh_domain() -> str:
-    own = int(os.environ['ROS_DOMAIN_ID'])
-    domain = next(_domains)
-    while domain == own:
-        domain = next(_domains)
-    assert domain <= 101, 'ran out of ROS domains in the safe range'
+    """A ROS domain in 1..101 that no other fresh_domain() call of this process got, nor its own."""
+    own = int(os.environ.get('ROS_DOMAIN_ID', '0'))
+    k = next(_domains)
+    assert k < DOMAINS, 'ran out of ROS domains in the safe range'
+    domain = 1 + (own + k - 1) % DOMAINS  # own + k, wrapped into 1..101: never own
     return str(domain)
+
+
+def own_shm_segments(pid: int) -> set:
+    """The Fast DDS shared memory segments that process `pid` created: /dev/shm/fastrtps_<name>
+    whose lock file <name>_el that process holds (flock, listed with its pid in /proc/locks).
+    Other processes' segments it merely maps (a peer's, the domain's ports) are not counted."""
+    inodes = set()
+    with open('/proc/locks') as f:
+        for line in f:
+            parts = line.split()
+            if '->' not in parts and parts[1] == 'FLOCK' and parts[4] == str(pid):
+                inodes.add(int(parts[5].rsplit(':', 1)[1]))
+    owned = set()
+    for name in os.listdir('/dev/shm'):
+        if name.startswith('fastrtps_') and name.endswith('_el'):
+            try:
+                if os.stat(f'/dev/shm/{name}').st_ino in inodes:
+                    owned.add(name[:-len('_el')])
+            except FileNotFoundError:  # another process removed its segment meanwhile
+                pass
+    return owned
+
+
+def shm_left(segments) -> set:
+    """Those of the segments (and their lock files) still in /dev/shm."""
+    present = set(os.listdir('/dev/shm'))
+    return {name for seg in segments for name in (seg, seg + '_el', f'sem.{seg}_mutex')
+            if name in present}
 
 
 def child_env(tmp_path: Path, domain: str) -> dict:
@@ -126,11 +160,11 @@ class Process:
             self.proc.wait()
 
 
-def start_completer(tmp_path: Path, *params, ready: str = 'model ') -> Process:
+def start_completer(tmp_path: Path, *params, ready: str = 'model ', domain: str = None) -> Process:
     """lib/fastmap_ros/completer with `-p` params (e.g. 'threads:=1'), waited for until its
     start-up line."""
     args = ['--ros-args'] + [a for p in params for a in ('-p', p)]
-    node = Process('completer', args, tmp_path)
+    node = Process('completer', args, tmp_path, domain)
     node.wait_line(ready)
     return node
 
@@ -140,12 +174,14 @@ class Inbox:
 
     def __init__(self, node: Node, topic: str, msg_type, qos=LATCHED):
         self.msgs = []
+        self.times = []  # time.perf_counter() at the receipt of each message
         self._cond = threading.Condition()
         node.create_subscription(msg_type, topic, self._add, qos)
 
     def _add(self, msg):
         with self._cond:
             self.msgs.append(msg)
+            self.times.append(time.perf_counter())
             self._cond.notify_all()
 
     def count(self) -> int:
@@ -174,13 +210,21 @@ class Client:
     outputs, a client of the service; spun by its own executor thread."""
 
     def __init__(self, domain: str, prefix: str = '/fastmap', input_topic: str = '/fastmap/semantic_map',
-                 goal_topic: str = '/fastmap/goal', outputs=('completed_map', 'goal_likelihood')):
+                 goal_topic: str = '/fastmap/goal', outputs=('completed_map', 'goal_likelihood'),
+                 layer_inputs=(), diagnostics: bool = False):
+        """layer_inputs: topics to publish layer grids on (publish_layer_set); diagnostics: keep
+        an Inbox of /diagnostics as self.diag."""
         self.context = Context()
         rclpy.init(context=self.context, domain_id=int(domain))
         self.node = Node('fastmap_test_user', context=self.context)
         self.maps = self.node.create_publisher(OccupancyGrid, input_topic, LATCHED)
         self.goals = self.node.create_publisher(String, goal_topic, LATCHED)
+        self.layer_pubs = {t: self.node.create_publisher(OccupancyGrid, t, LATCHED) for t in layer_inputs}
         self.inbox = {name: Inbox(self.node, f'{prefix}/{name}', OccupancyGrid) for name in outputs}
+        self.info = Inbox(self.node, f'{prefix}/layers', String)
+        if diagnostics:
+            self.diag = Inbox(self.node, '/diagnostics', DiagnosticArray,
+                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.service = self.node.create_client(GetMap, f'{prefix}/complete')
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -206,6 +250,27 @@ class Client:
 
     def marks(self, outputs=('completed_map', 'goal_likelihood')) -> dict:
         return {name: self.inbox[name].count() for name in outputs}
+
+    def publish_layer_set(self, msgs: dict, outputs=('completed_map', 'goal_likelihood'),
+                          timeout: float = TIMEOUT) -> dict:
+        """Publish one layer grid per topic ({topic: grid}, one stamp); -> the outputs for it."""
+        for topic in msgs:
+            self.wait_connected(self.layer_pubs[topic])
+        marks = {name: self.inbox[name].count() for name in outputs}
+        for topic, msg in msgs.items():
+            self.layer_pubs[topic].publish(msg)
+        return self.outputs_for(stamp_of(next(iter(msgs.values()))), marks, timeout)
+
+    def set_parameters(self, node_name: str, timeout: float = TIMEOUT, **values) -> list:
+        """What `ros2 param set` does: the node's SetParameters service; -> [SetParametersResult]."""
+        client = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f'{node_name} offers no parameters'
+            request = SetParameters.Request(
+                parameters=[Parameter(k, value=v).to_parameter_msg() for k, v in values.items()])
+            return result_of(client.call_async(request), timeout).results
+        finally:
+            self.node.destroy_client(client)
 
     def set_goal(self, text: str):
         self.wait_connected(self.goals)

@@ -20,7 +20,7 @@ from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
 from fastmap_ros.model.layers import RESOLUTION_M
 from fastmap_ros.runtime.inference import FastMap
-from fastmap_ros.runtime.tiling import complete_map, model_grid_shape
+from fastmap_ros.runtime.tiling import complete_map, complete_maps, model_grid_shape, WindowCache
 
 
 def gaussian_kernel(sigma: float) -> np.ndarray:
@@ -57,6 +57,7 @@ class CompletionResult:
     layer_percent: object  # int8 (16, H, W) 0..100, or None unless publish_layers
     info: object  # msg_adapters.GridInfo of the input (geometry, frame, stamp)
     goals: tuple = ()
+    observed: object = None  # bool (H, W): the input's observed cells
     timings: dict = field(default_factory=dict)  # adapters_ms (all but the model), model_ms, post_ms, total_ms
 
     def grids(self, layer_names) -> dict:
@@ -115,10 +116,12 @@ class MapCompleter:
                  smoothing: float = settings.default('likelihood_smoothing'),
                  publish_layers: bool = settings.default('publish_layers'),
                  max_cells: int = settings.default('max_cells'),
-                 threshold: float = 0.5, background: bool = False, on_backend=None):
+                 threshold: float = 0.5, reuse_windows: bool = settings.default('reuse_windows'),
+                 background: bool = False, on_backend=None):
         """model: an already loaded FastMap (its use_context is left as it is); else one is loaded
         from model_path with threads, backend and use_context. background, on_backend: as FastMap's
-        (prepare an ORT backend without waiting for it)."""
+        (prepare an ORT backend without waiting for it). reuse_windows: keep the previous map's
+        windows and recompute only those whose input changed (tiling.WindowCache; same results)."""
         self.model = model if model is not None else FastMap(
             model_path or None, threads=threads, backend=backend, background=background,
             on_backend=on_backend, use_context=use_context)
@@ -127,6 +130,7 @@ class MapCompleter:
         self.publish_layers = bool(publish_layers)
         self.max_cells = max_cells
         self.threshold = threshold
+        self.window_cache = WindowCache() if reuse_windows else None
 
     @property
     def layer_names(self) -> tuple:
@@ -206,12 +210,32 @@ class MapCompleter:
         result.timings['total_ms'] = _ms(t0)
         return result
 
+    def complete_labels_many(self, maps) -> list:
+        """Several label grids in shared model batches (a simulation's episodes): maps is a list of
+        (labels, info, goals) as complete_labels' arguments; -> one CompletionResult each, in order
+        (its timings are those of the whole call)."""
+        t0 = time.perf_counter()
+        inputs = []
+        for labels, info, goals in maps:
+            labels = np.asarray(labels)
+            self._check_geometry(info, labels.shape)
+            layers, observed = labels_to_layers(labels, self.num_layers)
+            inputs.append((layers.astype(np.float32), observed, info, self.check_goals(goals),
+                           np.asarray(labels, np.int8)))
+        t_model = time.perf_counter()
+        outputs = complete_maps(self.model, [(a[0], a[1], a[2].resolution, a[3]) for a in inputs],
+                                overlap=self.overlap)
+        model_ms = _ms(t_model)
+        return [self._finish(probs, likelihood, *a, t0, model_ms) for (probs, likelihood), a in zip(outputs, inputs)]
+
     # --- the completion ------------------------------------------------------------------------
     def _complete(self, layers, observed, info, goals, input_labels, t0) -> CompletionResult:
         t_model = time.perf_counter()
         probs, likelihood = complete_map(self.model, layers, observed, info.resolution,
-                                         goals=goals, overlap=self.overlap)
-        model_ms = _ms(t_model)
+                                         goals=goals, overlap=self.overlap, cache=self.window_cache)
+        return self._finish(probs, likelihood, layers, observed, info, goals, input_labels, t0, _ms(t_model))
+
+    def _finish(self, probs, likelihood, layers, observed, info, goals, input_labels, t0, model_ms):
         t_post = time.perf_counter()
         if goals and self.smoothing > 0:
             # spread the likelihood into unobserved space; observed cells keep their known value
@@ -224,4 +248,4 @@ class MapCompleter:
         total = _ms(t0)
         timings = {'adapters_ms': total - model_ms, 'model_ms': model_ms,
                    'post_ms': post_ms, 'total_ms': total}
-        return CompletionResult(labels, goal_percent, layer_percent, info, goals, timings)
+        return CompletionResult(labels, goal_percent, layer_percent, info, goals, observed, timings)

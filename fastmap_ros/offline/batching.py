@@ -10,9 +10,9 @@ from fastmap_ros.completion.completer import MapCompleter
 
 MAX_WINDOWS = 32  # windows in one model call (tiling.complete_map's max_batch)
 DEFAULT_BATCH = 1  # batching gave no measurable gain on a 2-core CPU: see benchmarks/bench_bag.py
-# backends whose result for a window does not depend on the other windows of its batch;
-# onnx-int8 quantizes activations with one scale per batch, so its maps run one at a time
-BATCH_INVARIANT_BACKENDS = ('torch', 'onnx')
+# backends whose result for a window does not depend on the other windows of its batch (every one:
+# the int8 graph runs one window per call, see runtime/backends.PER_WINDOW)
+BATCH_INVARIANT_BACKENDS = ('torch', 'onnx', 'onnx-int8')
 
 
 class _WindowRequest:

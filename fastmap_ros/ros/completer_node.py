@@ -95,14 +95,15 @@ class _Throttle:
     """Log lines per key (a kind of problem): the first one at once, then at most one per period;
     thread-safe. Keys are remembered in insertion order, at most MAX_KNOWN_ERRORS of them."""
 
-    def __init__(self):
+    def __init__(self, clock=time.monotonic):
+        self._clock = clock  # seconds, monotonic (tests give a clock of their own)
         self._lock = threading.Lock()
         self._last = {}  # key -> [monotonic time of the last line, occurrences not logged since]
         self._tracebacks = {}  # keys whose traceback was logged (an ordered set)
 
     def ready(self, key, period=WARN_THROTTLE_S):
         """-> None: stay quiet; else the number of occurrences not logged since the last line."""
-        now = time.monotonic()
+        now = self._clock()
         with self._lock:
             entry = self._last.get(key)
             if entry is not None and now - entry[0] < period:
@@ -153,7 +154,8 @@ class CompleterNode(Node):
             model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
             use_context=p['context_decoder'], overlap=p['window_overlap'],
             smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
-            max_cells=p['max_cells'], background=True, on_backend=self._on_backend)
+            max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
+            on_backend=self._on_backend)
         model = self.completer.model
         model.use_context = p['context_decoder']
         names = self.declare_parameter(

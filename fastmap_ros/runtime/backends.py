@@ -34,6 +34,10 @@ log = logging.getLogger('fastmap_ros')
 
 BACKENDS = ('auto', 'torch', 'onnx', 'onnx-int8')
 ORT_BACKENDS = ('onnx', 'onnx-int8')
+# dynamic int8 quantization takes one activation scale per call: run such a graph one window per call,
+# so that a window's result never depends on the other windows of its batch (a map's windows, the bag
+# tool's batches, the windows a map reuses from the previous one)
+PER_WINDOW = ('onnx-int8',)
 GATE_MIN_AGREEMENT = 0.98  # token argmax agreement with torch fp32 on masked positions
 GATE_WINDOWS = 8
 ENV_BACKEND = 'FASTMAP_BACKEND'  # default backend when none is passed (else 'torch')
@@ -139,13 +143,13 @@ def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
     expect = {'fastmap_sha256': sha, 'fastmap_graph': GRAPH_VERSION}
     fresh = ensure_export(model, kind, paths, sha)
     try:
-        return onnx_backend.OrtRunner(paths[kind], threads, expect)
+        return onnx_backend.OrtRunner(paths[kind], threads, expect, per_window=kind in PER_WINDOW)
     except Exception as e:  # noqa: BLE001 - truncated, corrupt or foreign file
         if fresh:
             raise
         log.warning('fastmap: cached %s unusable (%s); exporting again', paths[kind], e)
     ensure_export(model, kind, paths, sha, force=True)
-    return onnx_backend.OrtRunner(paths[kind], threads, expect)
+    return onnx_backend.OrtRunner(paths[kind], threads, expect, per_window=kind in PER_WINDOW)
 
 
 def measure(runners: dict, n: int = GATE_WINDOWS, min_observed: float = 0.5, repeats: int = 3) -> dict:

@@ -92,6 +92,11 @@ class FastMap:
         return self.cfg.get('name', os.path.basename(self.path))
 
     @property
+    def settings_key(self) -> tuple:
+        """What a window's result depends on besides its input (tiling.WindowCache's key)."""
+        return (id(self), self.backend, self.context_active, self.decode, self.min_observed)
+
+    @property
     def context_active(self) -> bool:
         """Whether completions go through the context decoder (the model has one and it is on)."""
         return self.context is not None and self.use_context

@@ -175,9 +175,11 @@ class OrtRunner:
     """The token step on one ONNX Runtime session: __call__ takes arrays or tensors and returns torch
     tensors, as FastMap's torch path does; run() works on numpy alone."""
 
-    def __init__(self, path: str, threads: int, expect: dict = None):
+    def __init__(self, path: str, threads: int, expect: dict = None, per_window: bool = False):
+        """per_window: one session call per window (a graph whose result depends on its batch)."""
         import onnxruntime as ort
         self.path = path
+        self.per_window = per_window
         self.session = ort.InferenceSession(path, session_options(threads), providers=['CPUExecutionProvider'])
         self.meta = dict(self.session.get_modelmeta().custom_metadata_map)
         for k, v in (expect or {}).items():
@@ -185,6 +187,11 @@ class OrtRunner:
                 raise ValueError(f'{path}: metadata {k}={self.meta.get(k)!r}, expected {v!r}')
 
     def run(self, layers: np.ndarray, observed: np.ndarray, goals: np.ndarray, min_observed: float):
+        if self.per_window and len(layers) > 1:
+            goals = np.asarray(goals, np.int64).reshape(-1)
+            parts = [self.run(layers[i:i + 1], observed[i:i + 1], goals[i:i + 1], min_observed)
+                     for i in range(len(layers))]
+            return tuple(np.concatenate(p) for p in zip(*parts))
         feed = {'layers': np.ascontiguousarray(layers, np.float32),
                 'observed': np.ascontiguousarray(observed, np.float32),
                 'goal': np.ascontiguousarray(goals, np.int64).reshape(-1),
