@@ -5,8 +5,9 @@ import os
 
 import numpy as np
 
-from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
+from fastmap_ros import settings
 from fastmap_ros.model.layers import NUM_LAYERS, WINDOW
+from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 
 
 def read_input(path: str) -> dict:
@@ -41,13 +42,16 @@ def main(argv=None):
     ap.add_argument('--model', default=None, help='model .safetensors (default: the shipped model)')
     ap.add_argument('--unconditional', action='store_true', help='no goal token')
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
-    ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--batch', type=int, default=16)
     ap.add_argument('--patch-decoder', action='store_true',
-                    help="decode with the tokenizer's patch decoder only (skip the model's context decoder)")
+                    help="decode with the tokenizer's patch decoder only, as the paper (default: the model's "
+                         'context decoder where it has one, as the node)')
+    settings.add_options(ap, ('threads', 'backend'))
     args = ap.parse_args(argv)
+    settings.check_args(ap, args, ('threads', 'backend'))
     data = read_input(args.input)
-    model = FastMap(args.model, threads=args.threads, decode=args.decode, use_context=not args.patch_decoder)
+    model = FastMap(args.model, threads=args.threads, decode=args.decode, backend=args.backend,
+                    use_context=not args.patch_decoder)
     probs, likelihood = predict_arrays(model, data['layers'], data['observed'].astype(bool),
                                        data['goal'].astype(np.int64), not args.unconditional, args.batch)
     out_dir = os.path.dirname(os.path.abspath(args.output))
