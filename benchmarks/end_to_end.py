@@ -100,7 +100,7 @@ def _load(client, grids, rate, duration):
     """Publish at `rate` Hz without waiting; -> counts, and the latency of the maps that came back."""
     client.wait_connected(client.maps)
     inbox = client.inbox['completed_map']
-    start = inbox.count()
+    start = inbox.mark()
     sent, k = {}, 0
     t_end = next_t = time.perf_counter()
     t_end += duration

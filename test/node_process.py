@@ -22,6 +22,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+from fastmap_ros.tools.bag_player import stamp_of, TopicLog
+
 TIMEOUT = 60.0
 LIB = Path(sys.prefix) / 'lib' / 'fastmap_ros'
 LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -169,40 +171,13 @@ def start_completer(tmp_path: Path, *params, ready: str = 'model ', domain: str 
     return node
 
 
-class Inbox:
-    """Every message received on one topic, and waiting for one that matches."""
+class Inbox(TopicLog):
+    """A TopicLog of an output topic, latched (reliable, transient local) unless told otherwise."""
 
     def __init__(self, node: Node, topic: str, msg_type, qos=LATCHED):
-        self.msgs = []
-        self.times = []  # time.perf_counter() at the receipt of each message
-        self._cond = threading.Condition()
-        node.create_subscription(msg_type, topic, self._add, qos)
+        super().__init__(node, topic, msg_type, qos)
 
-    def _add(self, msg):
-        with self._cond:
-            self.msgs.append(msg)
-            self.times.append(time.perf_counter())
-            self._cond.notify_all()
-
-    def count(self) -> int:
-        with self._cond:
-            return len(self.msgs)
-
-    def wait(self, pred=lambda msg: True, start: int = 0, timeout: float = TIMEOUT):
-        """-> the first message from index start on for which pred holds."""
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while True:
-                for msg in self.msgs[start:]:
-                    if pred(msg):
-                        return msg
-                left = deadline - time.monotonic()
-                assert left > 0, f'no matching message in {timeout} s ({len(self.msgs)} received)'
-                self._cond.wait(min(left, 0.5))
-
-
-def stamp_of(msg) -> tuple:
-    return (msg.header.stamp.sec, msg.header.stamp.nanosec)
+    count = TopicLog.mark
 
 
 class Client:
@@ -213,7 +188,7 @@ class Client:
                  goal_topic: str = '/fastmap/goal', outputs=('completed_map', 'goal_likelihood'),
                  layer_inputs=(), diagnostics: bool = False):
         """layer_inputs: topics to publish layer grids on (publish_layer_set); diagnostics: keep
-        an Inbox of /diagnostics as self.diag."""
+        a TopicLog of /diagnostics as self.diag."""
         self.context = Context()
         rclpy.init(context=self.context, domain_id=int(domain))
         self.node = Node('fastmap_test_user', context=self.context)
@@ -221,10 +196,10 @@ class Client:
         self.goals = self.node.create_publisher(String, goal_topic, LATCHED)
         self.layer_pubs = {t: self.node.create_publisher(OccupancyGrid, t, LATCHED) for t in layer_inputs}
         self.inbox = {name: Inbox(self.node, f'{prefix}/{name}', OccupancyGrid) for name in outputs}
-        self.info = Inbox(self.node, f'{prefix}/layers', String)
+        self.info = TopicLog(self.node, f'{prefix}/layers', String, LATCHED)
         if diagnostics:
-            self.diag = Inbox(self.node, '/diagnostics', DiagnosticArray,
-                              QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+            self.diag = TopicLog(self.node, '/diagnostics', DiagnosticArray,
+                                 QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.service = self.node.create_client(GetMap, f'{prefix}/complete')
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
@@ -240,7 +215,7 @@ class Client:
     def publish_map(self, msg, outputs=('completed_map', 'goal_likelihood'), timeout: float = TIMEOUT) -> dict:
         """Publish one map; -> {output: message} of the outputs stamped like it."""
         self.wait_connected(self.maps)
-        marks = {name: self.inbox[name].count() for name in outputs}
+        marks = {name: self.inbox[name].mark() for name in outputs}
         self.maps.publish(msg)
         return self.outputs_for(stamp_of(msg), marks, timeout)
 
@@ -249,14 +224,14 @@ class Client:
                 for name, start in marks.items()}
 
     def marks(self, outputs=('completed_map', 'goal_likelihood')) -> dict:
-        return {name: self.inbox[name].count() for name in outputs}
+        return {name: self.inbox[name].mark() for name in outputs}
 
     def publish_layer_set(self, msgs: dict, outputs=('completed_map', 'goal_likelihood'),
                           timeout: float = TIMEOUT) -> dict:
         """Publish one layer grid per topic ({topic: grid}, one stamp); -> the outputs for it."""
         for topic in msgs:
             self.wait_connected(self.layer_pubs[topic])
-        marks = {name: self.inbox[name].count() for name in outputs}
+        marks = {name: self.inbox[name].mark() for name in outputs}
         for topic, msg in msgs.items():
             self.layer_pubs[topic].publish(msg)
         return self.outputs_for(stamp_of(next(iter(msgs.values()))), marks, timeout)

@@ -18,10 +18,12 @@ def read_rows(path) -> list:
 
 
 class TopicLog:
-    """Every message received on one topic, and waiting for one that matches."""
+    """Every message received on one topic (and when: time.perf_counter() at its receipt), and
+    waiting for one that matches."""
 
     def __init__(self, node, topic, msg_type, qos):
         self.msgs = []
+        self.times = []
         self.cond = threading.Condition()
         self.topic = topic
         self.sub = node.create_subscription(msg_type, topic, self._on_msg, qos)
@@ -29,6 +31,7 @@ class TopicLog:
     def _on_msg(self, msg):
         with self.cond:
             self.msgs.append(msg)
+            self.times.append(time.perf_counter())
             self.cond.notify_all()
 
     def mark(self) -> int:
