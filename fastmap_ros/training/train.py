@@ -20,6 +20,8 @@ from fastmap_ros.model.context_decoder import ContextDecoder, masked_loss
 from fastmap_ros.training.data import (load_floors, objmask50_cases, patch_mask_to_cells, patch_presence,
                                        training_windows)
 from fastmap_ros.model.layers import LAYER_NAMES, NUM_LAYERS
+from fastmap_ros.training import distributed
+from fastmap_ros.training.distributed import Ranks
 from fastmap_ros.training.masking import draw_goal, make_mask, mask_ratio
 from fastmap_ros.model.tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
 from fastmap_ros.model.vq_tokenizer import VQVAE
@@ -33,11 +35,11 @@ def _lr(step, total, base, warmup=100):
     return base * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
 
 
-def _steps(opt, start: int, total: int, base_lr: float, desc: str, warmup: int = 100):
+def _steps(opt, start: int, total: int, base_lr: float, desc: str, warmup: int = 100, show: bool = True):
     """The steps of a run from `start` (a resumed checkpoint) to `total`: each one's learning rate is
-    set (warm-up, then cosine) and it is counted on a progress bar. Yields (number of the step once
-    done, the bar)."""
-    bar = tqdm(total=total, initial=start, desc=desc, dynamic_ncols=True, mininterval=5)
+    set (warm-up, then cosine) and it is counted on a progress bar (show: False on ranks other than
+    0). Yields (number of the step once done, the bar)."""
+    bar = tqdm(total=total, initial=start, desc=desc, dynamic_ncols=True, mininterval=5, disable=not show)
     for step in range(start, total):
         for g in opt.param_groups:
             g['lr'] = _lr(step, total, base_lr, warmup)
@@ -201,9 +203,12 @@ def masked_accuracy(model, data, seed=0, ratio=0.5, batch=64):
     return right / max(1, total)
 
 
-def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenizer=None):
+def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenizer=None, ranks=None):
     """init: a transformer to start from (fine-tuning) when the run has no checkpoint yet;
-    tokenizer: saved with the per-checkpoint model files (train.transformer.snapshots)."""
+    tokenizer: saved with the per-checkpoint model files (train.transformer.snapshots); ranks: the
+    data-parallel run (distributed.Ranks): every rank draws the same global batch and trains on its
+    rows; the loss is the global batch's mean, so N ranks take the steps one process would."""
+    ranks = ranks or Ranks()
     tc = cfg['train']['transformer']
     p_object, p_uncond = (tc['p_object_mask'], tc['p_unconditional']) if variant == 'objmask' else (0.0, 1.0)
     torch.manual_seed(cfg['train']['seed'])
@@ -218,19 +223,23 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
     step, _ = _load_state(ckpt, {'model': model}, opt)
     rng = np.random.default_rng(cfg['train']['seed'] + 1000 + step)
     total, n = tc['steps'], len(data['tokens'])
+    trained = ranks.wrap(model)
     model.train()
-    for step, bar in _steps(opt, step, total, tc['lr'], f'transformer[{variant}]', warmup=200):
+    for step, bar in _steps(opt, step, total, tc['lr'], f'transformer[{variant}]', warmup=200, show=ranks.main):
         ratio = mask_ratio(step - 1, total, rng)
         idx = rng.integers(0, n, tc['batch'])
         x, goal, y, m = transformer_batch(data, idx, ratio, rng, p_object, p_uncond, model.mask_index)
-        logits = model(x, None if variant == 'random' else goal)
-        loss = F.cross_entropy(logits[m], y[m])
+        rows = ranks.shard(len(idx))
+        logits = trained(x[rows], None if variant == 'random' else goal[rows])
+        mine = m[rows]
+        # this rank's share of the global batch's mean (DDP averages the ranks' gradients)
+        loss = F.cross_entropy(logits[mine], y[rows][mine], reduction='sum') * (ranks.world / max(1, int(m.sum())))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
-        bar.set_postfix(loss=f'{loss.item():.3f}', ratio=f'{ratio:.2f}')
-        if step % cfg['train']['checkpoint_every'] == 0 or step == total:
+        bar.set_postfix(loss=f'{loss.item() / ranks.world:.3f}', ratio=f'{ratio:.2f}')
+        if ranks.main and (step % cfg['train']['checkpoint_every'] == 0 or step == total):
             model.eval()
             acc = masked_accuracy(model, val_data)
             model.train()
@@ -350,6 +359,7 @@ def main(argv=None):
         return _train(args)
     finally:
         torch.set_flush_denormal(False)
+        distributed.close()
 
 
 def _train(args):
@@ -361,6 +371,10 @@ def _train(args):
     t0 = time.time()
     tok_path = os.path.join(args.run_dir, 'tokenizer_state.pt')
     init = None
+    ranks = Ranks()
+    if ranks.world > 1 and (args.stage != 'transformer' or not os.path.exists(tok_path) and not args.init):
+        raise SystemExit(f'under torchrun ({ranks.world} ranks) only --stage transformer runs data-parallel: '
+                         'train the tokenizer (and the context decoder) in one process')
     if args.stage == 'context':
         if not args.init:
             raise SystemExit('--stage context needs --init MODEL (the tokenizer and transformer to keep)')
@@ -394,10 +408,15 @@ def _train(args):
     if args.stage == 'tokenizer':
         return
     tc = cfg['train']['transformer']
-    data = build_token_dataset(tokenizer, train, tc['dataset_windows'], cfg['train']['seed'] + 7,
-                               os.path.join(args.run_dir, 'tokens_train.npz'))
-    val_data = build_token_dataset(tokenizer, val, 1024, 99, os.path.join(args.run_dir, 'tokens_val.npz'))
-    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant, init, tokenizer)
+    for builder in (True, False):  # rank 0 builds the token datasets, the other ranks then read them
+        if ranks.main == builder:
+            data = build_token_dataset(tokenizer, train, tc['dataset_windows'], cfg['train']['seed'] + 7,
+                                       os.path.join(args.run_dir, 'tokens_train.npz'))
+            val_data = build_token_dataset(tokenizer, val, 1024, 99, os.path.join(args.run_dir, 'tokens_val.npz'))
+        ranks.barrier()
+    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant, init, tokenizer, ranks)
+    if not ranks.main:
+        return
     out = args.output or os.path.join(args.run_dir, f'fastmap_{args.variant}.safetensors')
     info = {'variant': args.variant, 'trained_on': f'{args.maps} minus {val_names}',
             **({'fine_tuned_from': os.path.basename(args.init)} if args.init else {}),
