@@ -1,4 +1,4 @@
-"""python -m fastmap_ros {train,predict,eval,demo,bag,bench} ..."""
+"""python -m fastmap_ros {train,predict,eval,demo,bag,bench,navbench} ..."""
 import importlib
 import sys
 
@@ -9,6 +9,7 @@ COMMANDS = {
     'demo': 'fastmap_ros.tools.demo',
     'bag': 'fastmap_ros.offline.bag_complete',
     'bench': 'fastmap_ros.tools.bench',
+    'navbench': 'fastmap_ros.tools.navbench',
 }
 
 

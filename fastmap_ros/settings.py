@@ -82,7 +82,7 @@ SETTINGS = (
     Setting('goal_gain_radius_m', 1.5,
             "Goal pose score: a frontier's gain is the highest goal likelihood among unobserved cells "
             'within this distance.', lo=0.05, hi=10.0, runtime=True),
-    Setting('goal_path_weight', 1.0,
+    Setting('goal_path_weight', 0.0,
             'Goal pose score: weight of the path length (over known and predicted free cells) from a '
             'frontier on to the most likely goal region, against the path from the robot (weight 1).',
             lo=0.0, hi=10.0, runtime=True),

@@ -44,6 +44,25 @@ completer:
     # Largest input map (width * height cells) accepted, also once resampled to the model's 5 cm cells
     # (about 1 kB of memory per cell was measured). Range 1..2147483647.
     max_cells: 2000000
+    # Publish goal_pose (geometry_msgs/PoseStamped: where to drive to find the goal) and frontiers
+    # (geometry_msgs/PoseArray, best first) with each completion that has a goal.
+    publish_goal_pose: true
+    # Optional geometry_msgs/PoseStamped of the robot in the map frame; goal poses are ranked by path
+    # length from it (without it: from the most likely goal region).
+    robot_pose_topic: "/fastmap/robot_pose"
+    # Goal pose score: metres of path that a frontier with a certain goal within goal_gain_radius_m is
+    # worth. Range 0.0..100.0. Settable at runtime.
+    goal_gain_m: 5.0
+    # Goal pose score: a frontier's gain is the highest goal likelihood among unobserved cells within
+    # this distance. Range 0.05..10.0. Settable at runtime.
+    goal_gain_radius_m: 1.5
+    # Goal pose score: weight of the path length (over known and predicted free cells) from a frontier
+    # on to the most likely goal region, against the path from the robot (weight 1). Range 0.0..10.0.
+    # Settable at runtime.
+    goal_path_weight: 0.0
+    # Publish completed_map/image and goal_likelihood/image (sensor_msgs/Image rgb8, north up) for
+    # RViz and Foxglove.
+    publish_images: true
     # Layer sets (input_format layers) waiting for their remaining layers; older ones are given up.
     # Range 1..1024.
     max_partial_sets: 8

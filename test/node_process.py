@@ -63,7 +63,9 @@ def fresh_domain() -> str:
 def own_shm_segments(pid: int) -> set:
     """The Fast DDS shared memory segments that process `pid` created: /dev/shm/fastrtps_<name>
     whose lock file <name>_el that process holds (flock, listed with its pid in /proc/locks).
-    Other processes' segments it merely maps (a peer's, the domain's ports) are not counted."""
+    Other processes' segments it merely maps (a peer's) are not counted, nor port segments
+    (fastrtps_port<N>): every participant listening on a port locks it, so a port is nobody's own
+    (one another process made, or left behind, is locked by the child as well)."""
     inodes = set()
     with open('/proc/locks') as f:
         for line in f:
@@ -72,7 +74,7 @@ def own_shm_segments(pid: int) -> set:
                 inodes.add(int(parts[5].rsplit(':', 1)[1]))
     owned = set()
     for name in os.listdir('/dev/shm'):
-        if name.startswith('fastrtps_') and name.endswith('_el'):
+        if name.startswith('fastrtps_') and name.endswith('_el') and not name.startswith('fastrtps_port'):
             try:
                 if os.stat(f'/dev/shm/{name}').st_ino in inodes:
                     owned.add(name[:-len('_el')])

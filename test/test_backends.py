@@ -53,8 +53,8 @@ def test_accuracy_gate_on_fixed_input(small, gate):
     print(f'gate agreement on {masked.sum()} masked tokens: onnx {a32:.4f}, onnx-int8 {a8:.4f}')
     assert a32 >= backends.GATE_MIN_AGREEMENT
     assert torch.allclose(fp32[2], ref, atol=1e-5)
-    # int8 of a random model is near the gate (flat logits tie easily); it must at least not be broken
-    assert a8 >= 0.95
+    # int8 of a random model is near the gate (flat logits tie easily), but on this fixed input passes it
+    assert a8 >= backends.GATE_MIN_AGREEMENT
 
 
 def test_complete_windows_match_torch(small, gate):
@@ -141,19 +141,29 @@ def test_corrupt_cached_graph_is_exported_again(small, tmp_path, monkeypatch, ca
 
 
 def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
+    """The measured agreements, with timings made up so that the answer is known: onnx-int8 the
+    fastest but under the gate, onnx faster than torch -> onnx; the second load reads the decision."""
     calls, measured = [], []
     monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, calls))
     real_measure = backends.measure
-    monkeypatch.setattr(backends, 'measure', lambda *a, **k: measured.append(1) or real_measure(*a, **k))
+
+    def measure(*args, **kwargs):
+        measured.append(1)
+        results = real_measure(*args, **kwargs)
+        assert set(results) == {'torch', 'onnx', 'onnx-int8'}
+        for name, ms in (('torch', 10.0), ('onnx', 8.0), ('onnx-int8', 4.0)):
+            results[name]['ms'] = ms
+        results['onnx-int8']['agreement'] = backends.GATE_MIN_AGREEMENT - 0.01
+        return results
+    monkeypatch.setattr(backends, 'measure', measure)
     path = make_tiny_model(tmp_path / 'm.safetensors')
     first = FastMap(path, threads=1, backend='auto')
-    assert first.backend in backends.BACKENDS[1:] and measured == [1] and len(calls) == 1
+    assert first.backend == 'onnx' and measured == [1] and len(calls) == 1
     second = FastMap(path, threads=1, backend='auto')
-    assert second.backend == first.backend and measured == [1] and len(calls) == 1
+    assert second.backend == 'onnx' and measured == [1] and len(calls) == 1
     data = backends._read_json(backends.cache_paths(path, backends.file_sha256(path))['decision'])
     (entry,) = data['decisions'].values()
-    assert entry['backend'] == first.backend
-    assert entry['results'][first.backend]['agreement'] >= backends.GATE_MIN_AGREEMENT
+    assert entry['backend'] == 'onnx' and entry['results']['onnx']['agreement'] == 1.0
 
 
 def test_choose_takes_the_fastest_that_passes_the_gate():

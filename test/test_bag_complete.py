@@ -15,12 +15,12 @@ from rosbags.typesys import get_types_from_msg, get_typestore, Stores
 
 from fastmap_ros.offline import bag_complete
 from fastmap_ros.offline.bag_io import deserialize, empty_grid, GRID_TYPE, serialize, STRING_TYPE
-from fastmap_ros.completion.goals import parse_goal
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.completion.topics import layer_topics
 from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
 from fastmap_ros.offline.batching import BatchCompleter
+from fastmap_ros.offline.goal_timeline import GoalTimeline
 from model_fixtures import make_tiny_model
 from node_replay import replay_through_node
 from msg_adapters import grid_info, grid_values, GridInfo
@@ -111,8 +111,8 @@ def assert_copied(in_path, out_path):
         other = dst_conns[topic]
         assert (other.msgtype, other.msgdef, other.ext) == (conn.msgtype, conn.msgdef, conn.ext)
         assert other.msgcount == conn.msgcount
-        if conn.digest and other.digest:  # single .mcap files carry no type hash
-            assert other.digest == conn.digest
+        # what the storage carries: sqlite3 a type hash, mcap none (its schemas are the msgdef above)
+        assert other.digest == conn.digest
 
 
 def qos(durability=QosDurability.VOLATILE, reliability=QosReliability.RELIABLE, depth=1):
@@ -329,7 +329,112 @@ def test_bad_goal_argument_and_missing_input(tiny_path, capsys, tmp_path, bag_pa
     assert rc == 2 and 'unicorn' in err
     rc, _, err = run(tiny_path, capsys, tmp_path / 'nope.mcap', tmp_path / 'o.mcap')
     assert rc == 1 and 'does not exist' in err
-    assert parse_goal('Potted Plant') == [3]  # explore_goal's index
+
+
+def test_goal_timeline_known_answers():
+    timeline = GoalTimeline((7,))
+    timeline.add(20, (1,))
+    timeline.add(10, (2, 3))  # added out of order
+    timeline.add(20, (4,))  # same log time: the later message wins
+    assert [timeline.at(t) for t in (0, 9, 10, 19, 20, 10**18)] == \
+        [(7,), (7,), (2, 3), (2, 3), (4,), (4,)]
+    assert GoalTimeline().at(5) == ()
+
+
+def test_known_answers_on_a_hand_built_bag(tiny_path, capsys, tmp_path, grid_raw, make_bags):
+    """Four maps and three goals at hand-picked log times: outputs at each map's log time, stamped
+    like it; no goal before the first goal message, so a likelihood of 0 everywhere (README);
+    the rejected goal keeps 'chair', so the same map gives the same likelihood; '' means no goal."""
+    labels = np.full((40, 50), -1, np.int8)
+    labels[:, :25] = 1
+    labels[10:20, 5:15] = 2  # a chair
+    at = {'a': T0 + 10, 'chair': T0 + 20, 'b': T0 + 30, 'junk': T0 + 40, 'c': T0 + 50,
+          'none': T0 + 60, 'd': T0 + 70}
+    msgs = [(MAP, GRID_TYPE, at[k], grid_raw(labels, 555 * 10**9 + i)) for i, k in enumerate('abcd')]
+    msgs += [(GOAL, STRING_TYPE, at[k], make_bags.string_cdr(text))
+             for k, text in (('chair', 'Chair'), ('junk', 'unicorn'), ('none', ''))]
+    src = write_bag(tmp_path / 'in', msgs, make_bags.TS)
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap')
+    assert rc == 0, err
+    got = outputs(read(tmp_path / 'out.mcap')[0])
+    assert sorted(got) == sorted((topic, at[k]) for topic in OUT_TOPICS for k in 'abcd')
+    grids = {key: deserialize(raw, GRID_TYPE) for key, raw in got.items()}
+    for i, k in enumerate('abcd'):
+        for topic in OUT_TOPICS:
+            stamp = grids[topic, at[k]].header.stamp
+            assert (stamp.sec, stamp.nanosec) == (555, i)
+    likelihood = {k: grid_values(grids['/fastmap/goal_likelihood', at[k]]) for k in 'abcd'}
+    assert not likelihood['a'].any() and not likelihood['d'].any()
+    assert likelihood['b'].any() and np.array_equal(likelihood['b'], likelihood['c'])
+    assert '1 goal(s) rejected' in err
+
+
+def test_a_layer_set_is_completed_at_its_last_layer(tiny_path, capsys, tmp_path, grid_raw, make_bags):
+    """Layer grids of one stamp logged over 16 log times: one output, at the last one's log time;
+    a set that never gets all its layers is reported and not completed."""
+    names = MapCompleter(FastMap(tiny_path, threads=1)).layer_names
+    topics = layer_topics(MAP, names)
+    seen = np.full((30, 30), -1, np.int8)
+    seen[:, :15] = 0
+    msgs = [(topic, GRID_TYPE, T0 + 100 + 7 * k, grid_raw(seen, 10**9)) for k, topic in enumerate(topics)]
+    msgs += [(topic, GRID_TYPE, T0 + 1000 + k, grid_raw(seen, 2 * 10**9)) for k, topic in enumerate(topics[:9])]
+    src = write_bag(tmp_path / 'in', msgs, make_bags.TS)
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap', '--input-format', 'layers')
+    assert rc == 0, err
+    assert sorted(outputs(read(tmp_path / 'out.mcap')[0])) == [(t, T0 + 100 + 7 * 15) for t in OUT_TOPICS]
+    assert '1 layer set(s)' in err and 'never got all 16 layers' in err
+
+
+def test_bad_content_and_bad_arguments_give_one_line_errors(tiny_path, capsys, tmp_path, grid_raw,
+                                                            make_bags, bag_path):
+    """Valid CDR with bad content is reported and copied; OUT == IN, OUT inside IN, --batch 0 and
+    --max-cells out of range stop with one error line; --max-cells below a map's size rejects it."""
+    good = np.zeros((20, 20), np.int8)
+    msgs = [(MAP, GRID_TYPE, T0 + 1, grid_raw(np.full((20, 20), 42, np.int8), T0 + 1)),
+            (MAP, GRID_TYPE, T0 + 2, grid_raw(good, T0 + 2))]
+    src = write_bag(tmp_path / 'in', msgs, make_bags.TS)
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap')
+    assert rc == 0, err
+    assert '1 map(s) rejected; copied unchanged, not completed on /fastmap/semantic_map' in err
+    assert 'labels must be in -1..16' in err
+    out = read(tmp_path / 'out.mcap')[0]
+    assert sorted(outputs(out)) == [(t, T0 + 2) for t in OUT_TOPICS] and len(out) == 2 + 2
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'small.mcap', '--max-cells', 399)
+    assert rc == 0 and '2 map(s) rejected' in err and 'exceeds max_cells=399' in err, err
+    assert outputs(read(tmp_path / 'small.mcap')[0]) == {}
+    before = {p.name: p.read_bytes() for p in src.iterdir()}
+    rc, _, err = run(tiny_path, capsys, src, src, '--force')
+    assert rc == 1 and 'OUT must not be IN' in err and len(err.strip().splitlines()) == 1
+    assert {p.name: p.read_bytes() for p in src.iterdir()} == before
+    sqlite = shutil.copytree(bag_path('explore_labels_sqlite3'), tmp_path / 'dir_in')
+    listing = sorted(p.name for p in sqlite.iterdir())
+    rc, _, err = run(tiny_path, capsys, sqlite, sqlite / 'inner.mcap')
+    assert rc == 1 and 'OUT must not lie inside IN' in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in sqlite.iterdir()) == listing
+    for option, value, problem in (('--batch', 0, '--batch must be >= 1'),
+                                   ('--max-cells', 0, '--max-cells must be in 1..')):
+        with pytest.raises(SystemExit) as e:
+            run(tiny_path, capsys, src, tmp_path / 'x.mcap', option, value)
+        err = capsys.readouterr().err
+        assert e.value.code == 2 and problem in err.strip().splitlines()[-1], err
+        assert not (tmp_path / 'x.mcap').exists()
+
+
+def test_corrupt_bags_and_metadata_give_one_line_errors(tiny_path, capsys, tmp_path, bag_path):
+    """A corrupt (not truncated) mcap, a bag directory without or with a corrupt metadata.yaml:
+    one error line naming the input, nothing written."""
+    data = bytearray(bag_path('explore_labels.mcap').read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 4096] = bytes(range(256)) * 16  # overwrite, keep the length
+    (tmp_path / 'corrupt.mcap').write_bytes(bytes(data))
+    missing = shutil.copytree(bag_path('explore_labels_sqlite3'), tmp_path / 'no_meta')
+    (missing / 'metadata.yaml').unlink()
+    broken = shutil.copytree(bag_path('explore_labels_sqlite3'), tmp_path / 'bad_meta')
+    (broken / 'metadata.yaml').write_text('rosbag2_bagfile_information: [unclosed\n')
+    for src in (tmp_path / 'corrupt.mcap', missing, broken):
+        rc, _, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap')
+        assert rc == 1 and str(src) in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / 'out.mcap').exists()
 
 
 def test_batches_gather_maps_into_one_model_call(completer, monkeypatch):

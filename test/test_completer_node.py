@@ -7,8 +7,6 @@ defaults), `completer_layers` (layer input on /fastmap/semantic_map/<layer>, out
 import json
 import os
 import signal
-import subprocess
-import sys
 import threading
 import time
 
@@ -19,6 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -31,12 +30,15 @@ from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.completion.topics import layer_topic_name, layer_topics
 from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
+from node_process import Client, own_shm_segments, Process, shm_left, start_completer
 
 TIMEOUT = 30.0
-STOP_S = 5.0  # the node must stop within 2 s of SIGINT / SIGTERM; generous margin for slow hosts
 LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 LAYERS_PREFIX = '/fastmap_layers'
+# README, Message conventions: the layers (label value 1 + index)
+README_LAYERS = ['floor', 'chair', 'couch', 'potted plant', 'bed', 'toilet', 'tv', 'dining-table', 'oven',
+                 'sink', 'refrigerator', 'book', 'clock', 'vase', 'cup', 'bottle']
 
 
 def status(array, node_name):
@@ -127,7 +129,8 @@ def check_label_outputs(outs, msg):
 def test_layers_description_is_latched(ros):
     msg = ros.layers_info.wait()
     d = json.loads(msg.data)
-    assert d['layers'] == list(ros.model.layer_names)
+    assert d['layers'] == README_LAYERS  # the README's convention, not what the code reads
+    assert d['labels'] == {name: 1 + i for i, name in enumerate(README_LAYERS)}
     assert d['labels']['floor'] == 1 and d['labels']['bottle'] == 16
     assert d['unknown'] == -1 and d['empty'] == 0
 
@@ -354,139 +357,117 @@ def test_incomplete_layer_sets_are_dropped(ros):
     assert all(stamp_of(m) != (7000, 0) for m in ros.layers.outputs['completed_map'].msgs)
 
 
-def test_latest_map_wins_and_every_map_is_counted(ros):
-    """Maps published faster than the worker completes them: the last one is always completed,
-    each one is either completed or counted as dropped. (No goal change here: that would add a
-    re-completion.)"""
+def test_latest_map_wins_and_every_map_is_counted(ros, monkeypatch):
+    """The worker is held inside a slow completion (it waits for `release`) while four more maps
+    arrive: the three older ones are dropped and counted, the newest is completed next, and no
+    dropped map is ever completed. (No goal change here: that would add a re-completion.)"""
+    node = ros.labels_node
+    completer = node.completer
+    real = completer.complete_label_msg
+    started, release, calls = threading.Event(), threading.Event(), []
+
+    def slow(msg, goals=()):
+        calls.append(stamp_of(msg))
+        if len(calls) == 1:
+            started.set()
+            assert release.wait(TIMEOUT), 'never released'
+        return real(msg, goals)
+    monkeypatch.setattr(completer, 'complete_label_msg', slow)
     pub = ros.labels.publisher('/fastmap/semantic_map', OccupancyGrid)
-    start = ros.diag.mark()
-    base = values(ros.wait_status('completer', lambda s: True, start))
-    counted = int(base['maps_completed']) + int(base['maps_dropped'])
-    _, labels, masks = explore_sequence(15, 224, 224, steps=4)
+    before = node.diagnostics_values()
+    _, labels, masks = explore_sequence(15, 224, 224, steps=5)
     msgs = [label_grid(partial_labels(labels, m), (6000, k)) for k, m in enumerate(masks)]
     marks = ros.labels.marks()
-    for msg in msgs:
+    pub.publish(msgs[0])
+    assert started.wait(TIMEOUT), 'the first map never reached the worker'
+    for msg in msgs[1:]:
         pub.publish(msg)
-    check_label_outputs(ros.labels.wait_outputs((6000, len(msgs) - 1), marks), msgs[-1])
-
-    def all_counted(s):
-        v = values(s)
-        return int(v['maps_completed']) + int(v['maps_dropped']) >= counted + len(msgs)
-    s = ros.wait_status('completer', all_counted)
-    v = values(s)
-    assert int(v['maps_completed']) + int(v['maps_dropped']) == counted + len(msgs)
+    # maps 1, 2, 3 each replace the waiting one: three drops, counted as they happen
+    start = ros.diag.mark()
+    dropped = int(before['maps_dropped']) + 3
+    ros.wait_status('completer', lambda s: int(values(s)['maps_dropped']) == dropped
+                    and values(s)['maps_completed'] == before['maps_completed'], start)
+    release.set()
+    check_label_outputs(ros.labels.wait_outputs((6000, 0), marks), msgs[0])
+    check_label_outputs(ros.labels.wait_outputs((6000, 4), marks), msgs[-1])
+    v = values(ros.wait_status('completer', lambda s: int(values(s)['maps_completed'])
+                               == int(before['maps_completed']) + 2, start))
+    assert calls == [(6000, 0), (6000, 4)]  # the newest map, not the first that waited
+    assert int(v['maps_dropped']) == dropped
+    published = {stamp_of(m) for m in ros.labels.outputs['completed_map'].msgs}
+    assert not published & {(6000, 1), (6000, 2), (6000, 3)}
     assert {'latency_ms', 'model_ms', 'maps_completed', 'maps_dropped', 'model'} <= set(v)
-    assert v['model'] == ros.model.name
+    assert v['model'] == 'fastmap-default-4L256'  # the model card's name of the shipped model
 
 
-def shm_segments() -> set:
-    return {name for name in os.listdir('/dev/shm') if 'fastrtps' in name}
+def check_clean_exit(proc, code, owned):
+    """Exit code 0, no traceback, stdout read to its end, the node's own Fast DDS segments gone."""
+    output = proc.output
+    assert code == 0, output
+    assert 'Traceback' not in output and 'exception' not in output.lower(), output
+    assert proc.proc.stdout.closed or proc.proc.stdout.read() == '', 'output not flushed'
+    assert owned, 'the node made no shared memory segment: the check below proves nothing'
+    assert not shm_left(owned), (owned, output)
 
 
 def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
-    """main(): the startup line; on SIGINT / SIGTERM it stops within STOP_S (a functional deadline,
-    not a speed figure), with no traceback and no Fast DDS shared memory segment left behind."""
-    env = dict(os.environ, ROS_DOMAIN_ID=str(int(os.environ['ROS_DOMAIN_ID']) + 100),
-               ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
-    cmd = [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args', '-p', 'threads:=1']
-    shm_before = shm_segments()
-    procs = {sig: subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                   text=True) for sig in (signal.SIGINT, signal.SIGTERM)}
-    lines = {sig: [] for sig in procs}
-    sent, ended = {}, {}
-
-    def read(sig, proc):
-        lines[sig].extend(proc.stdout)
-        proc.wait()
-        ended[sig] = time.monotonic()
-    readers = [threading.Thread(target=read, args=item, daemon=True) for item in procs.items()]
-    for reader in readers:
-        reader.start()
+    """The installed completer: the startup line; on SIGINT / SIGTERM exit code 0, no traceback,
+    and none of the Fast DDS shared memory segments it created left behind. (How fast it stops:
+    benchmarks/load_node.py.)"""
+    signals = (signal.SIGINT, signal.SIGTERM)
+    procs = {sig: Process('completer', ['--ros-args', '-p', 'threads:=1', '-p', 'backend:=torch'],
+                          tmp_path / sig.name) for sig in signals}
     try:
         for sig, proc in procs.items():
-            deadline = time.monotonic() + 60.0
-            while not any('model ' in line for line in lines[sig]):
-                assert proc.poll() is None, ''.join(lines[sig])
-                assert time.monotonic() < deadline, ''.join(lines[sig])
-                time.sleep(0.05)
-            line = next(line for line in lines[sig] if 'model ' in line)
+            line = proc.wait_line('model ')
             assert f'model {model.name} ' in line
             assert 'MB' in line and 'params' in line and 'threads=1' in line
             assert '/fastmap/semantic_map' in line and '/fastmap/completed_map' in line
             assert '/fastmap/goal' in line and '/fastmap/complete' in line
-            sent[sig] = time.monotonic()
-            proc.send_signal(sig)
-        for reader in readers:
-            reader.join(timeout=TIMEOUT)
+        owned = {sig: own_shm_segments(proc.proc.pid) for sig, proc in procs.items()}
+        codes = {sig: proc.stop(sig) for sig, proc in procs.items()}
         for sig, proc in procs.items():
-            output = ''.join(lines[sig])
-            assert proc.returncode == 0, output
-            assert 'Traceback' not in output and 'exception' not in output.lower(), output
-            stop_s = ended[sig] - sent[sig]
-            print(f'{signal.Signals(sig).name}: stopped {stop_s:.2f} s after the signal')
-            assert stop_s < STOP_S, output
-        assert shm_segments() <= shm_before
+            check_clean_exit(proc, codes[sig], owned[sig])
     finally:
         for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
+            proc.kill()
 
 
-def test_stop_during_a_long_completion_is_prompt(tmp_path):
-    """A signal that arrives while a large map is being completed (here 1400 x 1400 cells, three
-    goals, one thread: many seconds of work) stops the node within STOP_S, without a traceback and
-    without shared memory segments left; the running completion is abandoned and said so in the log."""
-    domain = int(os.environ['ROS_DOMAIN_ID']) + 101
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(tmp_path), PYTHONUNBUFFERED='1')
-    cmd = [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args', '-p', 'threads:=1',
-           '-p', 'goal:=chair, bed, toilet']
-    shm_before = shm_segments()
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    lines = []
-    reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)
-    reader.start()
-    context = Context()
-    rclpy.init(context=context, domain_id=domain)
-    client = Node('fastmap_stop_test', context=context)
-    completed = []
-    executor = make_executor(context)
-    executor.add_node(client)
-    spinner = threading.Thread(target=executor.spin, daemon=True)
-    spinner.start()
+def cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process so far (/proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def test_stop_during_a_long_completion_exits_cleanly(tmp_path):
+    """A signal that arrives while a large map is being completed (1400 x 1400 cells, three goals,
+    one thread: many seconds of work) ends the node with code 0, without a traceback and without
+    its shared memory segments; the running completion is abandoned and said so in the log, its
+    result never published. The signal goes once the node has spent CPU time on the map, so the
+    map is being completed then, on a fast machine or a slow one."""
+    proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'goal:=chair, bed, toilet')
+    client = Client(proc.domain)
     try:
-        reliable = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        pub = client.create_publisher(OccupancyGrid, '/fastmap/semantic_map', reliable)
-        client.create_subscription(OccupancyGrid, '/fastmap/completed_map',
-                                   lambda msg: completed.append(msg), LATCHED)
-        deadline = time.monotonic() + 60.0
-        while pub.get_subscription_count() < 1:
-            assert proc.poll() is None and time.monotonic() < deadline, ''.join(lines)
-            time.sleep(0.05)
         labels = np.full((1400, 1400), -1, np.int8)
         labels[:, :700] = 1  # the left half observed floor, the right half unknown
-        pub.publish(fill_grid(OccupancyGrid(), GridInfo(1400, 1400, 0.05, frame_id='map'), labels))
-        time.sleep(2.0)
-        assert not completed, 'the large map was completed before the signal: the test needs more work'
-        sent = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=TIMEOUT)
-        stop_s = time.monotonic() - sent
-        reader.join(timeout=5.0)
-        output = ''.join(lines)
-        print(f'stopped {stop_s:.2f} s after SIGINT during a completion')
-        assert proc.returncode == 0, output
-        assert 'Traceback' not in output, output
-        assert 'stopping during a completion' in output, output
-        assert stop_s < STOP_S, output
+        client.wait_connected(client.maps)
+        idle = cpu_seconds(proc.proc.pid)
+        client.maps.publish(fill_grid(OccupancyGrid(), GridInfo(1400, 1400, 0.05, frame_id='map'), labels))
+        assert client.maps.wait_for_all_acked(Duration(seconds=TIMEOUT)), 'the node never took the map'
+        deadline = time.monotonic() + TIMEOUT
+        while cpu_seconds(proc.proc.pid) < idle + 1.0:  # an idle node spends next to nothing
+            assert time.monotonic() < deadline and proc.proc.poll() is None, proc.output
+            time.sleep(0.05)
+        owned = own_shm_segments(proc.proc.pid)
+        code = proc.stop(signal.SIGINT)
+        assert client.inbox['completed_map'].mark() == 0, 'completed before the signal: needs more work'
+        assert proc.output.rstrip().endswith('stopping during a completion; its result is discarded'), \
+            proc.output
     finally:
-        if proc.poll() is None:
-            proc.kill()
-        executor.shutdown(timeout_sec=2.0)
-        spinner.join(timeout=5.0)
-        client.destroy_node()
-        rclpy.try_shutdown(context=context)
-        context.destroy()  # this client's participant and its segments go now, not at collection
-    assert shm_segments() <= shm_before  # neither the node nor this client left segments behind
+        client.close()
+        proc.kill()
+    check_clean_exit(proc, code, owned)
 
 
 def test_node_starts_on_torch_and_switches_to_a_backend_prepared_in_the_background(tmp_path, capfd):
@@ -503,15 +484,21 @@ def test_node_starts_on_torch_and_switches_to_a_backend_prepared_in_the_backgrou
         try:
             assert node.completer.model.backend == 'torch'
             assert node.diagnostics_values()['backend'] == 'torch'
-            deadline = time.monotonic() + 300
-            while node.completer.model.backend != 'onnx' and time.monotonic() < deadline:
-                time.sleep(0.2)
+            # the line is logged after the switch: once it is there, the node runs on onnx
+            err = wait_stderr(capfd, 'backend=onnx from now on', timeout=300)
             assert node.diagnostics_values()['backend'] == 'onnx'
-            time.sleep(0.2)
-            err = capfd.readouterr().err
             assert 'backend=torch (preparing onnx in the background)' in err
-            assert 'backend=onnx from now on' in err
         finally:
             node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def wait_stderr(capfd, text, timeout=TIMEOUT):
+    """-> this process's stderr (rclpy logs there) up to the first line holding text."""
+    err, deadline = '', time.monotonic() + timeout
+    while text not in err:
+        assert time.monotonic() < deadline, f'no {text!r} in {timeout} s:\n{err}'
+        time.sleep(0.05)
+        err += capfd.readouterr().err
+    return err

@@ -158,11 +158,16 @@ def test_invalid_message_raises_only_map_format_error(convert, low, high, data):
 @MODEST
 @given(st.lists(raw_messages(valid_values=(-1, 100)), min_size=1, max_size=4))
 def test_invalid_layer_stack_raises_only_map_format_error(raws):
+    """Accepted exactly when every grid is valid and all share geometry and stamp."""
     msgs = [msg for msg, _, _ in raws]
-    try:
+    valid = all(ok and (values.size == 0 or -1 <= values.min() and values.max() <= 100)
+                for _, ok, values in raws)
+    if valid:
+        infos = [grid_info(msg) for msg in msgs]
+        valid = all(info.same_geometry(infos[0]) and info.stamp == infos[0].stamp for info in infos)
+    event('valid' if valid else 'invalid')
+    if valid:
         stack_layer_grids(msgs, num_layers=len(msgs))
-    except MapFormatError:
-        return
-    infos = [grid_info(msg) for msg in msgs]  # it accepted them, so each must be valid
-    assert all(valid for _, valid, _ in raws)
-    assert all(info.same_geometry(infos[0]) and info.stamp == infos[0].stamp for info in infos)
+    else:
+        with pytest.raises(MapFormatError):
+            stack_layer_grids(msgs, num_layers=len(msgs))

@@ -1,5 +1,6 @@
 """The installed `completer` as a user meets it: lib/fastmap_ros/completer started as a child process
 (from a directory with a decoy fastmap_ros/ source tree), fed and asked from this process over DDS."""
+import json
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +9,7 @@ from nav_msgs.msg import OccupancyGrid
 
 from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
-from node_process import Client, Process, result_of, stamp_of, start_completer
+from node_process import Client, fresh_domain, Process, result_of, stamp_of, start_completer
 
 
 def label_grid(labels, stamp, resolution=0.05):
@@ -147,9 +148,159 @@ def test_params_file_as_documented(tmp_path, maps):
     ('backend:=gpu', "backend must be one of"),
     ('input_durability:=latched', 'input_durability must be one of'),
     ('window_overlap:=0.9', 'Parameter window_overlap out of range'),
+    ('threads:=65', 'Parameter threads out of range. Min: 1, Max: 64'),
+    ('input_format:=grid', 'input_format must be one of'),
+    ('likelihood_smoothing:=20.5', 'Parameter likelihood_smoothing out of range'),
+    ('max_cells:=0', 'Parameter max_cells out of range'),
+    ('goal:=unicorn', 'unknown goal'),
+    ('layer_names:=[floor, chair]', 'layer_names has 2 names, the model has 16 layers'),
 ])
 def test_bad_startup_parameters_stop_with_one_clear_line(tmp_path, param, text):
     proc = Process('completer', ['--ros-args', '-p', param], tmp_path)
     code = proc.wait()
     assert code != 0
     assert text in proc.output and 'Traceback' not in proc.output, proc.output
+
+
+README_LAYERS = ['floor', 'chair', 'couch', 'potted plant', 'bed', 'toilet', 'tv', 'dining-table', 'oven',
+                 'sink', 'refrigerator', 'book', 'clock', 'vase', 'cup', 'bottle']
+
+
+def status_of(array, name='completer'):
+    return next((s for s in array.status if s.name == f'fastmap_ros: {name}'), None)
+
+
+def diag_values(s):
+    return {kv.key: kv.value for kv in s.values}
+
+
+def test_latched_input_late_subscriber_diagnostics_goals_and_runtime_parameters(tmp_path, maps, model):
+    """input_durability transient_local: a map published before the node started is completed;
+    a subscriber that joins later gets the latched outputs, /fastmap/layers (with layer_names
+    renamed) and /diagnostics; goal strings; parameters set over the SetParameters service (as
+    `ros2 param set` does) change the completion exactly as the same settings do in-process.
+    Any resolution: 7 cm cells here."""
+    from fastmap_ros.completion.completer import MapCompleter
+    domain = fresh_domain()
+    early = Client(domain)
+    msg = label_grid(maps[5], (42, 0), resolution=0.07)
+    early.maps.publish(msg)  # nobody listens yet: only a transient_local subscription gets it
+    names = ['seat' if n == 'chair' else n for n in README_LAYERS]
+    proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'input_durability:=transient_local',
+                           f'layer_names:=[{", ".join(repr(n) for n in names)}]', domain=domain)
+    late = None
+    try:
+        check_completion(early.outputs_for((42, 0), {'completed_map': 0})['completed_map'], msg)
+        late = Client(domain, diagnostics=True)
+        first = late.outputs_for((42, 0), late.marks())
+        check_completion(first['completed_map'], msg)
+        assert json.loads(late.info.wait().data)['layers'] == names
+        s = status_of(late.diag.wait(lambda a: status_of(a) is not None
+                                     and int(diag_values(status_of(a))['maps_completed']) >= 1))
+        v = diag_values(s)
+        assert v['model'] == 'fastmap-default-4L256' and v['decoder'] == 'context' and v['backend'] == 'torch'
+        # goal strings: case, space, underscore and hyphen insensitive; bad ones rejected, goal kept
+        marks = late.marks()
+        late.set_goal('Dining_Table, BED')
+        proc.wait_line('goal: dining-table, bed')
+        late.outputs_for((42, 0), marks)  # the latest map again, for the new goal
+        late.set_goal('unicorn')
+        rejected = proc.wait_line('goal rejected')
+        assert 'seat' in rejected and 'keeping goal: dining-table, bed' in rejected
+        # runtime parameters: one re-completion of the latest map with all four
+        marks = late.marks()
+        results = late.set_parameters('completer', window_overlap=0.5, likelihood_smoothing=2.0,
+                                      context_decoder=False, goal='Seat')
+        assert all(r.successful for r in results), results
+        assert not late.set_parameters('completer', window_overlap=0.9)[0].successful
+        out = late.outputs_for((42, 0), marks)
+        proc.wait_line('goal: seat')
+        use_context = model.use_context
+        model.use_context = False
+        try:
+            want = MapCompleter(model, overlap=0.5, smoothing=2.0).complete_label_msg(msg, (1,))
+        finally:
+            model.use_context = use_context
+        np.testing.assert_array_equal(grid_values(out['completed_map']), want.labels)
+        np.testing.assert_array_equal(grid_values(out['goal_likelihood']), want.goal_percent)
+        assert not np.array_equal(grid_values(out['goal_likelihood']), grid_values(first['goal_likelihood']))
+        late.diag.wait(lambda a: status_of(a) is not None and diag_values(status_of(a))['decoder'] == 'patch')
+    finally:
+        for client in (early, late):
+            if client is not None:
+                client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_layer_input_with_layer_outputs(tmp_path):
+    from fastmap_ros.completion.topics import layer_topics
+    from fastmap_ros.model.synthetic_maps import partial_layer_percent
+    layers, _, masks = explore_sequence(22, 120, 130)
+    seen = partial_layer_percent(layers, masks[2])
+    proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'input_format:=layers',
+                           'publish_layers:=true')
+    topics = layer_topics('/fastmap/semantic_map', README_LAYERS)
+    outputs = ['goal_likelihood'] + layer_topics('completed_map', README_LAYERS)
+    client = Client(proc.domain, layer_inputs=topics, outputs=outputs)
+    try:
+        info = GridInfo(130, 120, 0.05, (1.0, -2.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map', (77, 5))
+        grids = {t: fill_grid(OccupancyGrid(), info, v) for t, v in zip(topics, seen)}
+        outs = client.publish_layer_set(grids, outputs)
+        for name, layer in zip(layer_topics('completed_map', README_LAYERS), seen):
+            out = grid_values(outs[name])
+            assert grid_info(outs[name]) == grid_info(grids[topics[0]])
+            np.testing.assert_array_equal(out[layer >= 0], layer[layer >= 0])
+            assert out.min() >= 0 and out.max() <= 100
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0, proc.output
+
+
+def bag_outputs(path):
+    from rosbags.rosbag2 import Reader
+    from fastmap_ros.offline.bag_io import deserialize, GRID_TYPE
+    with Reader(path) as reader:
+        return {(c.topic, t): deserialize(bytes(raw), GRID_TYPE) for c, t, raw in reader.messages()
+                if c.topic.startswith('/fastmap/')}, reader
+
+
+def test_installed_bag_tool_decoders_topic_and_storages(tmp_path, maps, model, make_bags):
+    """lib/fastmap_ros/bag_complete: the shipped model's default (context) decoder and
+    --patch-decoder, a map topic of its own (--topic), mcap and sqlite3 output: each output equals
+    the in-process completion of the same map with the same decoder."""
+    from rosbags.rosbag2 import Writer
+    from fastmap_ros.completion.completer import MapCompleter
+    src = tmp_path / 'in'
+    small = [m[60:140, 50:150] for m in maps[2:4]]
+    with Writer(src, version=9) as writer:
+        conn = writer.add_connection('/robot/map', 'nav_msgs/msg/OccupancyGrid', typestore=make_bags.TS)
+        for k, labels in enumerate(small):
+            info = GridInfo(100, 80, 0.05, frame_id='map', stamp=(10 + k, 0))
+            writer.write(conn, (10 + k) * 10**9, make_bags.grid_cdr(info, labels))
+    runs = {'context': ('out_context', '--storage', 'sqlite3'),
+            'patch': ('out_patch.mcap', '--patch-decoder', '--storage', 'mcap')}
+    procs = {name: Process('bag_complete', [str(src), str(tmp_path / out), '--topic', '/robot/map', *rest,
+                                            '--threads', '1', '--backend', 'torch', '--no-progress'],
+                           tmp_path / f'cwd_{name}') for name, (out, *rest) in runs.items()}
+    for name, proc in procs.items():
+        assert proc.wait(timeout=300) == 0, proc.output
+        assert 'Traceback' not in proc.output and '2 maps completed' in proc.output, proc.output
+    assert (tmp_path / 'out_context' / 'metadata.yaml').is_file()
+    assert list((tmp_path / 'out_context').glob('*.db3'))
+    use_context = model.use_context
+    try:
+        for name, (out, *_) in runs.items():
+            got, _ = bag_outputs(tmp_path / out)
+            model.use_context = name == 'context'
+            completer = MapCompleter(model)
+            for k, labels in enumerate(small):
+                want = completer.complete_labels(labels, GridInfo(100, 80, 0.05), ())
+                np.testing.assert_array_equal(
+                    grid_values(got['/fastmap/completed_map', (10 + k) * 10**9]), want.labels)
+    finally:
+        model.use_context = use_context
+    context, _ = bag_outputs(tmp_path / 'out_context')
+    patch, _ = bag_outputs(tmp_path / 'out_patch.mcap')
+    assert any(not np.array_equal(grid_values(context[key]), grid_values(patch[key])) for key in context)

@@ -59,18 +59,27 @@ def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
     floors = {f'house_{k}': synthetic_house(k, 300, 300)[0].astype(bool) for k in range(2)}
     np.savez(tmp_path / 'maps.npz', **floors)
     model = make_tiny_model(tmp_path / 'tiny.safetensors')
-    r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'eval', '--maps', str(tmp_path / 'maps.npz'),
-                        '--floors', 'all', '--cases', '4', '--model', model, '--ablation-model', '',
-                        '--vqvae-model', model,
-                        '--threads', '1', '--json', str(tmp_path / 'rows.json')],
-                       capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr
-    import json
-    rows = json.load(open(tmp_path / 'rows.json'))
-    # (the VQ-VAE row's wiring, with the same tiny model file)
+    other = make_tiny_model(tmp_path / 'other.safetensors', seed=1)  # other weights: other scores
+
+    def evaluate(*args):
+        r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'eval', '--maps', str(tmp_path / 'maps.npz'),
+                            '--floors', 'all', '--cases', '4', '--ablation-model', '', *args,
+                            '--threads', '1', '--json', str(tmp_path / 'rows.json')],
+                           capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+        import json
+        return r, json.load(open(tmp_path / 'rows.json'))
+    r, rows = evaluate('--model', model, '--vqvae-model', other)
     assert set(rows) == {'FastMap', 'FastMap-VQVAE', 'nearest-observed fill', 'observed-only',
                          '(ceiling: true tokens)'}
-    assert rows['FastMap-VQVAE']['mIoU_masked'] == rows['FastMap']['mIoU_masked']
+    # the VQ-VAE row is the --vqvae-model file's: the same scores as that file as the main model
+    _, alone = evaluate('--model', other, '--vqvae-model', '')
+    assert 'FastMap-VQVAE' not in alone
+
+    def scores(row):
+        return {k: v for k, v in row.items() if k not in ('size', 'ms_per_map')}
+    assert scores(rows['FastMap-VQVAE']) == scores(alone['FastMap'])
+    assert scores(rows['FastMap-VQVAE']) != scores(rows['FastMap'])
     assert rows['observed-only']['mIoU_masked'] == 0.0
     assert all(rows[k]['cases'] == 4 for k in rows)
     for name in rows:

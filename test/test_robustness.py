@@ -4,7 +4,7 @@ repeated worker errors log their traceback once; model file problems stop start-
 line and no traceback; nothing is unpickled.
 
 The in-process nodes are test_completer_node's Harness (one shared model) in a ROS domain of this
-module's own; the start-up checks run `python -m fastmap_ros.ros.completer_node` as child processes.
+module's own; the start-up checks run the installed `lib/fastmap_ros/completer` as child processes.
 """
 import array
 import itertools
@@ -12,9 +12,8 @@ import json
 import math
 import os
 import pickle
+import re
 import struct
-import subprocess
-import sys
 import tracemalloc
 
 import numpy as np
@@ -27,14 +26,16 @@ from rclpy.parameter import Parameter
 from safetensors.torch import load_file, save_file
 from std_msgs.msg import String
 
-from fastmap_ros.model.checkpoint import load_model, ModelFileError, read_metadata
-from fastmap_ros.ros.completer_node import CompleterNode
+from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_model, ModelFileError, read_metadata
+from fastmap_ros.ros.completer_node import _Throttle, CompleterNode, WARN_THROTTLE_S
 from fastmap_ros.tools.bag_player import BagPlayer
 from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.completion.topics import layer_topics
 from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels, partial_layer_percent
 from model_fixtures import make_tiny_model
 from msg_adapters import fill_grid, GeometryError, grid_values, GridInfo
+from node_process import fresh_domain, Process
 from test_completer_node import call, check_label_outputs, Harness, label_grid, TIMEOUT, values
 
 MAP_TOPIC = '/fastmap/semantic_map'
@@ -53,7 +54,7 @@ def ros(model):
     """Harness (`completer` on labels, `completer_layers` on layer grids, a client) plus `small`
     (max_cells=SMALL_MAX_CELLS, topics under /small), in a domain of this module's own."""
     saved = os.environ['ROS_DOMAIN_ID']
-    domain = 1 + (int(saved) + 49) % 100
+    domain = int(fresh_domain())
     os.environ['ROS_DOMAIN_ID'] = str(domain)
     try:
         harness = Harness(model)
@@ -150,6 +151,8 @@ BAD_LABEL_MAPS = {  # name: (mutation of a good 96 x 96 map, words the diagnosti
     # 96 x 96 cells of 100 m are 192000 x 192000 cells at 5 cm: refused before resampling
     'resolution_huge': (_set('info.resolution', 100.0), "at the model's 0.05 m, exceeds max_cells"),
     'origin_nan': (_set('info.origin.position.x', math.nan), 'origin must be 7 finite numbers'),
+    'origin_inf': (_set('info.origin.position.y', -math.inf), 'origin must be 7 finite numbers'),
+    'orientation_inf': (_set('info.origin.orientation.w', math.inf), 'origin must be 7 finite numbers'),
     'label_17': (_labels(17), 'labels must be in -1..16'),
     'label_127': (_labels(127), 'labels must be in -1..16'),
     'label_minus_2': (_labels(-2), 'labels must be in -1..16'),
@@ -173,6 +176,20 @@ def test_map_over_max_cells_is_refused(ros, scene):
     pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
     expect_warning(ros, ros.small, lambda: pub.publish(big),
                    f'101 = 10100 cells exceeds max_cells={SMALL_MAX_CELLS}')
+    label_map_recovers(ros, scene, ros.small, ros.small_player, '/small/semantic_map')
+
+
+def test_max_cells_boundary(ros, scene):
+    """Exactly max_cells is completed; one cell more (73 x 137 = 10001) is refused."""
+    labels = np.full((100, 100), -1, np.int8)
+    labels[:, :50] = 1
+    exact = label_grid(labels, next_stamp())
+    outs = expect_recovery(ros, ros.small, ros.small_player, {'/small/semantic_map': exact})
+    check_label_outputs(outs, exact)
+    over = label_grid(np.full((137, 73), 1, np.int8), next_stamp())
+    pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
+    expect_warning(ros, ros.small, lambda: pub.publish(over),
+                   f'137 = 10001 cells exceeds max_cells={SMALL_MAX_CELLS}')
     label_map_recovers(ros, scene, ros.small, ros.small_player, '/small/semantic_map')
 
 
@@ -206,6 +223,7 @@ def _regrid(index, **change):
         old = grids[index]
         info = GridInfo(**{'width': old.info.width, 'height': old.info.height,
                            'resolution': old.info.resolution, 'frame_id': old.header.frame_id,
+                           'origin': (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0),
                            'stamp': (old.header.stamp.sec, old.header.stamp.nanosec), **change})
         grids[index] = fill_grid(OccupancyGrid(), info, np.zeros(info.shape, np.int8))
     return mutate
@@ -222,6 +240,8 @@ def _percent(index, value):
 
 BAD_LAYER_SETS = {
     'width': (_regrid(3, width=95), 'layer grid 3 geometry'),
+    'height': (_regrid(4, height=97), 'layer grid 4 geometry'),
+    'origin': (_regrid(6, origin=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)), 'layer grid 6 geometry'),
     'resolution': (_regrid(5, resolution=0.1), 'layer grid 5 geometry'),
     'frame': (_regrid(15, frame_id='odom'), 'layer grid 15 geometry'),
     'stamps': (_restamp_each, 'layer grids with different stamps'),
@@ -305,9 +325,33 @@ def test_service_before_any_map_warns_then_recovers(ros, scene):
 
 
 # --- logging --------------------------------------------------------------------------------------
-def test_bad_input_log_lines_are_throttled_per_kind(ros, scene, capfd):
+class FakeClock:
+    def __init__(self):
+        self.now = 1000.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_throttle_one_line_per_period_per_key():
+    clock = FakeClock()
+    throttle = _Throttle(clock)
+    assert throttle.ready('a') == 0 and throttle.ready('b') == 0  # first of each key: at once
+    clock.now += WARN_THROTTLE_S * 0.99
+    assert throttle.ready('a') is None and throttle.ready('a') is None  # within the period: quiet
+    clock.now += WARN_THROTTLE_S * 0.02
+    assert throttle.ready('a') == 2  # the next line tells how many were left out
+    assert throttle.ready('a') is None
+    assert throttle.ready('b') == 0
+    clock.now += 10.0
+    assert throttle.ready('a', period=20.0) is None and throttle.ready('a', period=5.0) == 2
+
+
+def test_bad_input_log_lines_are_throttled_per_kind(ros, scene, capfd, monkeypatch):
     """Each kind of problem is logged at once; its repeats within the throttle period are not
-    (the diagnostics count every one)."""
+    (the diagnostics count every one). The node's throttle runs on a clock that stands still here,
+    so every repeat falls inside the period however slowly the test runs."""
+    monkeypatch.setattr(ros.small, '_throttle', _Throttle(FakeClock()))
     pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
     capfd.readouterr()
     before = int(ros.small.diagnostics_values()['bad_inputs'])
@@ -371,6 +415,7 @@ class _Unpickled:
 
 def bad_model_files(folder):
     """{name: (path, words the error must carry)}; pickle files leave folder/'unpickled' if loaded."""
+    folder.mkdir(exist_ok=True)
     tiny = make_tiny_model(folder / 'tiny.safetensors')
     raw = open(tiny, 'rb').read()
     (folder / 'truncated.safetensors').write_bytes(raw[:len(raw) // 2])
@@ -379,12 +424,22 @@ def bad_model_files(folder):
     cfg['transformer']['dim'] = 48
     save_file(load_file(tiny), str(folder / 'mismatched.safetensors'),
               metadata={**meta, 'config': json.dumps(cfg)})
+    save_file(load_file(tiny), str(folder / 'bad_json.safetensors'),
+              metadata={**meta, 'config': meta['config'][:-5]})
     marker = str(folder / 'unpickled')
     (folder / 'pickle.safetensors').write_bytes(pickle.dumps(_Unpickled(marker)))
+    (folder / 'a_folder.safetensors').mkdir()
+    shipped = load_file(DEFAULT_MODEL)  # the context decoder's tensors: one of another shape
+    weight = next(k for k in shipped if k.startswith('context.') and k.endswith('.weight'))
+    shipped[weight] = shipped[weight][:1].clone()
+    save_file(shipped, str(folder / 'bad_context.safetensors'), metadata=read_metadata(DEFAULT_MODEL))
     unreadable = 'is not a readable safetensors file'
     return {'missing': (folder / 'missing.safetensors', 'does not exist'),
             'truncated': (folder / 'truncated.safetensors', unreadable),
             'mismatched': (folder / 'mismatched.safetensors', 'does not match its config'),
+            'bad_json': (folder / 'bad_json.safetensors', 'unreadable fastmap/1 metadata'),
+            'directory': (folder / 'a_folder.safetensors', 'is a directory'),
+            'bad_context': (folder / 'bad_context.safetensors', 'does not match its config (context)'),
             'pickle': (folder / 'pickle.safetensors', unreadable)}
 
 
@@ -394,32 +449,31 @@ def test_bad_model_files_are_refused_without_unpickling(tmp_path):
     torch.save({'w': torch.zeros(3), 'x': _Unpickled(str(tmp_path / 'unpickled'))}, torch_file)
     cases['torch_save'] = (torch_file, 'is not a readable safetensors file')
     for name, (path, problem) in cases.items():
-        with pytest.raises(ModelFileError, match=problem) as e:
-            load_model(str(path))
+        with pytest.raises(ModelFileError, match=re.escape(problem)) as e:
+            if name == 'bad_context':
+                FastMap(str(path), threads=1)  # the context decoder is loaded apart
+            else:
+                load_model(str(path))
         assert str(path) in str(e.value), name
     assert not (tmp_path / 'unpickled').exists()
 
 
 def test_bad_model_file_stops_startup_with_one_clear_line(tmp_path):
-    cases = bad_model_files(tmp_path)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(1 + (int(os.environ['ROS_DOMAIN_ID']) + 49) % 100),
-               ROS_LOG_DIR=str(tmp_path / 'log'), PYTHONUNBUFFERED='1')
-    procs = {name: subprocess.Popen(
-        [sys.executable, '-m', 'fastmap_ros.ros.completer_node', '--ros-args', '-p', 'threads:=1',
-         '-p', f'model_path:={path}'], env=env, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True) for name, (path, _) in cases.items()}
+    cases = bad_model_files(tmp_path / 'models')
+    procs = {name: Process('completer', ['--ros-args', '-p', 'threads:=1', '-p', f'model_path:={path}'],
+                           tmp_path / name) for name, (path, _) in cases.items()}
     try:
         for name, proc in procs.items():
-            output = proc.communicate(timeout=120)[0]
+            code = proc.wait(timeout=120)
+            output = proc.output
             path, problem = cases[name]
             lines = [line for line in output.splitlines() if line.strip()]
-            assert proc.returncode != 0, (name, output)
+            assert code == 1, (name, output)
             assert 'Traceback' not in output, (name, output)
             assert len(lines) == 1, (name, output)
             assert 'cannot start: ModelFileError' in lines[0], (name, output)
             assert f'model file {path} ' in lines[0] and problem in lines[0], (name, output)
     finally:
         for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-    assert not (tmp_path / 'unpickled').exists()
+            proc.kill()
+    assert not (tmp_path / 'models' / 'unpickled').exists()

@@ -91,6 +91,8 @@ def load_context_decoder(path: str, cfg: dict):
 def load_model(path: str = None):
     """-> (cfg, tokenizer, transformer, info), both modules in eval mode. Raises ModelFileError."""
     path = path or DEFAULT_MODEL
+    if os.path.isdir(path):
+        raise ModelFileError(f'model file {path} is a directory, not a .safetensors file')
     if not os.path.isfile(path):
         raise ModelFileError(f'model file {path} does not exist')
     try:
@@ -100,8 +102,12 @@ def load_model(path: str = None):
         raise ModelFileError(f'model file {path} is not a readable safetensors file: {e}') from None
     if meta.get('format') != 'fastmap/1' or 'config' not in meta:
         raise ModelFileError(f'model file {path} has no fastmap/1 metadata (config missing)')
-    cfg = _merge(DEFAULTS, json.loads(meta['config']))
+    try:
+        cfg = _merge(DEFAULTS, json.loads(meta['config']))
+        info = json.loads(meta.get('info', '{}'))
+    except (ValueError, TypeError, AttributeError) as e:  # not JSON, or not an object of objects
+        raise ModelFileError(f'model file {path} has unreadable fastmap/1 metadata: {e}') from None
     tokenizer, transformer = build_tokenizer(cfg), build_transformer(cfg)
     for part, module in (('tokenizer', tokenizer), ('transformer', transformer)):
         _load_state(module, parts[part], path, part)
-    return cfg, tokenizer, transformer, json.loads(meta.get('info', '{}'))
+    return cfg, tokenizer, transformer, info

@@ -19,7 +19,9 @@ would hide the map subscriptions, the timer and the wake-up itself, and the exec
 for good.
 """
 import dataclasses
+import array
 import json
+import math
 import os
 import sys
 import threading
@@ -28,6 +30,7 @@ import traceback
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -38,12 +41,15 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
+from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from msg_adapters import MapFormatError
 
 from fastmap_ros import settings
+from fastmap_ros.completion.colors import labels_to_rgb, percent_to_rgb
 from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.completion.goal_pose import cell_to_world, plan_for_result, ScoreWeights
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
 from fastmap_ros.completion.layer_sets import LayerSets
 from fastmap_ros.completion.topics import COMPLETED_MAP, layer_topic_name, layer_topics, layers_description
@@ -54,6 +60,7 @@ WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) 
 ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
 MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
+WEIGHTS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist'}
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 
@@ -194,6 +201,16 @@ class CompleterNode(Node):
                     OccupancyGrid, self._out(topic), OUTPUT_QOS)
         self._layers_pub = self.create_publisher(String, self._out('layers'), OUTPUT_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._guidance = {}  # goal_pose, frontiers, the images: topic -> publisher
+        if p['publish_goal_pose']:
+            self._guidance['goal_pose'] = self.create_publisher(PoseStamped, self._out('goal_pose'), OUTPUT_QOS)
+            self._guidance['frontiers'] = self.create_publisher(PoseArray, self._out('frontiers'), OUTPUT_QOS)
+        if p['publish_images']:
+            for name in (COMPLETED_MAP, 'goal_likelihood'):
+                self._guidance[f'{name}/image'] = self.create_publisher(Image, self._out(f'{name}/image'), OUTPUT_QOS)
+        self._weights = ScoreWeights(p['goal_gain_m'], p['goal_gain_radius_m'], p['goal_path_weight'])
+        self._robot = None  # (frame_id, x, y) of the latest robot pose
+        self.create_subscription(PoseStamped, p['robot_pose_topic'], self._on_robot_pose, 10)
 
         input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                                reliability=ReliabilityPolicy.RELIABLE,
@@ -227,6 +244,7 @@ class CompleterNode(Node):
         outputs = ', '.join([self._out(COMPLETED_MAP), self._out('goal_likelihood')]
                             + ([self._out(COMPLETED_MAP + '/<layer>')]
                                if self.completer.publish_layers else [])
+                            + [self._out(name) for name in self._guidance]
                             + [self._out('layers'), '/diagnostics'])
         preparing = (f' (preparing {model.preparing} in the background)'
                      if model.preparing else '')
@@ -280,6 +298,8 @@ class CompleterNode(Node):
                     self.completer.smoothing = param.value
                 elif param.name == 'context_decoder':
                     self.completer.model.use_context = bool(param.value)
+                elif param.name in WEIGHTS:
+                    self._weights = dataclasses.replace(self._weights, **{WEIGHTS[param.name]: param.value})
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
@@ -364,6 +384,10 @@ class CompleterNode(Node):
             response.map = msg
         return response
 
+    def _on_robot_pose(self, msg):
+        with self._lock:
+            self._robot = (msg.header.frame_id, msg.pose.position.x, msg.pose.position.y)
+
     # --- worker --------------------------------------------------------------------------------------
     def _work(self):
         while True:
@@ -416,8 +440,50 @@ class CompleterNode(Node):
             self._latency_ms = (time.monotonic() - job.received) * 1e3
             self._timings = result.timings
             self._level, self._message = DiagnosticStatus.OK, 'ok'
+        try:  # after _last_job is set: a goal that changes meanwhile re-completes this map
+            self._publish_guidance(result, msgs[COMPLETED_MAP].header)
+        except Exception as e:  # the grids are out; report it and go on
+            if not self._stop and self.context.ok():
+                self._report_error(job, e)
         self.publish_diagnostics()
         return msgs
+
+    def _publish_guidance(self, result, header):
+        """The goal pose, the ranked frontiers and the images of one completion (what is switched on);
+        their cost goes into the result's timings (goal_pose_ms, images_ms)."""
+        t0 = time.perf_counter()
+        if 'goal_pose' in self._guidance and result.goals:
+            with self._lock:
+                robot, weights = self._robot, self._weights
+            if robot is not None and robot[0] and header.frame_id and robot[0] != header.frame_id:
+                self._warn('robot_frame', 'robot pose frame differs from the map frame',
+                           f'robot pose in frame {robot[0]!r}, the map is in {header.frame_id!r}: '
+                           'ranking without it (no tf lookup)')
+                robot = None
+            plan = plan_for_result(result, robot[1:] if robot else None, weights)
+            poses = PoseArray(header=header, poses=[self._pose(result.info, c) for c in plan.candidates])
+            self._guidance['frontiers'].publish(poses)
+            if plan.pose is not None:
+                self._guidance['goal_pose'].publish(PoseStamped(header=header, pose=self._pose(result.info, plan.pose)))
+            result.timings['goal_pose_ms'] = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        for name, grid, colour in ((COMPLETED_MAP, result.labels, labels_to_rgb),
+                                   ('goal_likelihood', result.goal_percent, percent_to_rgb)):
+            if f'{name}/image' in self._guidance:
+                rgb = colour(grid[::-1])  # image row 0 is the top: the map's far edge (north up)
+                self._guidance[f'{name}/image'].publish(Image(
+                    header=header, height=rgb.shape[0], width=rgb.shape[1], encoding='rgb8',
+                    step=3 * rgb.shape[1], data=array.array('B', rgb.tobytes())))
+        if 'completed_map/image' in self._guidance or 'goal_likelihood/image' in self._guidance:
+            result.timings['images_ms'] = (time.perf_counter() - t0) * 1e3
+
+    @staticmethod
+    def _pose(info, candidate) -> Pose:
+        x, y, yaw = cell_to_world(info, candidate.row, candidate.col, candidate.yaw)
+        pose = Pose()
+        pose.position.x, pose.position.y = x, y
+        pose.orientation.z, pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+        return pose
 
     def _report_error(self, job, e):
         """Diagnostics ERROR; the traceback logged the first time this error occurs, repeats of
@@ -480,7 +546,11 @@ class CompleterNode(Node):
             # a long completion (a large map) is not waited for: its result would be discarded
             self._worker.join(timeout=STOP_WAIT_S)
             if self._worker.is_alive():
-                self.get_logger().info('stopping during a completion; its result is discarded')
+                # after a signal the context is shut down, and a node logger would fail to publish
+                # to /rosout ("publisher's context is invalid"): a logger of its own, console only
+                logger = (self.get_logger() if self.context.ok()
+                          else get_logger(f'{self.get_name()}.stop'))
+                logger.info('stopping during a completion; its result is discarded')
         return super().destroy_node()
 
     @property

@@ -1,0 +1,277 @@
+"""Where a robot should go next to find the goal, from a completed map (ROS-free, numpy and scipy).
+
+Inputs, all (H, W) in one grid geometry: the observed mask, the completed label grid (label 1 =
+floor: the cells a path may use, observed or predicted; -1 cells, as in a partial map, are never
+free), the goal likelihood in 0..1 and the goal layers. Output (GoalPlan): the goal pose and the
+ranked candidates, each a grid cell with a heading (radians, counter-clockwise from the +column axis
+towards +row) facing the expected goal.
+
+- A goal cell already observed: the pose is a free observed cell within approach_m (by path) of it,
+  the nearest by path from the robot when its cell is given (else the nearest to the goal), facing it.
+- Else frontiers: observed free cells next to unobserved ones, grouped 8-connected. Each frontier
+  cell's gain is the highest likelihood among unobserved cells within radius_m; its score is
+  gain_m * gain - path length in metres (shortest 8-connected path over free cells from the robot).
+  A frontier's candidate is its best-scoring cell; candidates are ranked by score.
+- Without a robot cell the path lengths are measured from the most likely goal region (the
+  unobserved cells at half the peak likelihood or more around the peak): the pose is that region's
+  reachable border.
+
+The node (fastmap_ros.ros) and `python -m fastmap_ros navbench` both plan through plan_goal().
+"""
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from fastmap_ros import settings
+
+FLOOR = 1  # label value of the floor layer (layer 0)
+SQRT2 = math.sqrt(2.0)
+_STEPS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, SQRT2), (1, -1, SQRT2))  # one direction per edge
+
+
+@dataclass(frozen=True)
+class ScoreWeights:
+    # defaults: fastmap_ros.settings (goal_gain_m, goal_gain_radius_m, goal_path_weight)
+    gain_m: float = settings.default('goal_gain_m')  # metres of path a gain of 1 is worth; 0: nearest frontier
+    radius_m: float = settings.default('goal_gain_radius_m')  # a frontier's gain: unobserved cells this near
+    goal_dist: float = settings.default('goal_path_weight')  # weight of the path on to the likely goal region
+    approach_m: float = 0.5  # a seen goal: the pose lies within this distance of it
+    min_frontier: int = 3  # frontiers of fewer cells are ignored
+    max_candidates: int = 20  # ranked candidates returned
+
+
+@dataclass
+class Candidate:
+    row: int
+    col: int
+    yaw: float  # heading in the grid (radians from +col towards +row), facing the expected goal
+    score: float
+    gain: float  # 0..1
+    distance_m: float  # path length from the robot (or the likely goal region); inf: unknown
+
+
+@dataclass
+class GoalPlan:
+    pose: object = None  # the best Candidate, None: nowhere to go (no goal, nothing reachable)
+    candidates: list = field(default_factory=list)  # frontier candidates, best first
+    goal_seen: bool = False  # the pose is next to an observed goal cell
+
+
+def geodesic(passable: np.ndarray, sources: np.ndarray) -> np.ndarray:
+    """Shortest 8-connected path length in cells (diagonal sqrt 2, no corner cutting) from any
+    source cell over passable cells; inf where unreachable or not passable. sources: bool (H, W)."""
+    H, W = passable.shape
+    out = np.full((H, W), np.inf)
+    start = sources & passable
+    if not start.any():
+        return out
+    index = np.full((H, W), -1, np.int64)
+    index[passable] = np.arange(int(passable.sum()))
+    padded, padded_index = np.pad(passable, 1), np.pad(index, 1, constant_values=-1)
+
+    def shifted(a, dy, dx):
+        return a[1 + dy:H + 1 + dy, 1 + dx:W + 1 + dx]
+
+    rows, cols, weights = [], [], []
+    for dy, dx, w in _STEPS:
+        ok = passable & shifted(padded, dy, dx)
+        if dy and dx:  # a diagonal step needs both side cells free
+            ok &= shifted(padded, dy, 0) & shifted(padded, 0, dx)
+        rows.append(index[ok])
+        cols.append(shifted(padded_index, dy, dx)[ok])
+        weights.append(np.full(int(ok.sum()), w))
+    n = int(passable.sum())
+    graph = csr_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    dist = dijkstra(graph, directed=False, indices=index[start], min_only=True)
+    out[passable] = dist
+    return out
+
+
+def frontier_cells(observed: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Observed free cells with an unobserved 4-neighbour (cells beyond the grid do not count)."""
+    unseen = ~observed
+    near = np.zeros_like(observed)
+    near[1:] |= unseen[:-1]
+    near[:-1] |= unseen[1:]
+    near[:, 1:] |= unseen[:, :-1]
+    near[:, :-1] |= unseen[:, 1:]
+    return observed & free & near
+
+
+def snap(cell, passable: np.ndarray, max_cells: float):
+    """The passable cell nearest `cell` (row, col) within max_cells, or None."""
+    H, W = passable.shape
+    r, c = int(round(cell[0])), int(round(cell[1]))
+    if not (0 <= r < H and 0 <= c < W):
+        return None
+    if passable[r, c]:
+        return r, c
+    k = int(math.ceil(max_cells))
+    r0, c0 = max(0, r - k), max(0, c - k)
+    window = passable[r0:r + k + 1, c0:c + k + 1]
+    ys, xs = np.nonzero(window)
+    if not len(ys):
+        return None
+    d = np.hypot(ys + r0 - r, xs + c0 - c)
+    i = int(d.argmin())
+    return (int(ys[i] + r0), int(xs[i] + c0)) if d[i] <= max_cells else None
+
+
+def likely_region(likelihood: np.ndarray, observed: np.ndarray):
+    """The most likely goal region in unobserved space (bool (H, W)), or None when nothing is likely."""
+    unseen = np.where(observed, 0.0, likelihood)
+    peak = float(unseen.max()) if unseen.size else 0.0
+    if peak <= 0:
+        return None
+    parts, _ = ndimage.label(unseen >= 0.5 * peak, structure=np.ones((3, 3)))
+    return parts == parts.flat[int(unseen.argmax())]
+
+
+def _heading(frm, to) -> float:
+    return math.atan2(to[0] - frm[0], to[1] - frm[1])
+
+
+def _nearest_in(mask: np.ndarray, cell, radius: int, weights=None):
+    """The cell of mask nearest `cell` within a square of `radius` (or, with weights, the one of
+    highest weight, nearest first among equals); None when there is none."""
+    r, c = cell
+    r0, c0 = max(0, r - radius), max(0, c - radius)
+    ys, xs = np.nonzero(mask[r0:r + radius + 1, c0:c + radius + 1])
+    if not len(ys):
+        return None
+    d = np.hypot(ys + r0 - r, xs + c0 - c)
+    key = d if weights is None else -weights[ys + r0, xs + c0] + 1e-6 * d
+    i = int(np.argmin(key))
+    return int(ys[i] + r0), int(xs[i] + c0)
+
+
+def _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights):
+    """The pose next to an observed goal cell, or None when no free cell is near one."""
+    to_goal = geodesic(free | goal_cells, goal_cells) * resolution  # path length from the goal, not across walls
+    near = free & (to_goal <= max(weights.approach_m, resolution * SQRT2))
+    near_seen = near & observed
+    for cells in (near_seen, near):  # observed free cells first
+        if not cells.any():
+            continue
+        reach = cells & np.isfinite(dist)
+        if reach.any():  # nearest by path from the robot
+            key = np.where(reach, dist, np.inf)
+        else:  # no robot (or none reachable): nearest to the goal
+            key = np.where(cells, to_goal, np.inf)
+        r, c = np.unravel_index(int(np.argmin(key)), key.shape)
+        goal = _nearest_in(goal_cells, (int(r), int(c)), int(math.ceil(2 * weights.approach_m / resolution)) + 2)
+        yaw = _heading((r, c), goal) if goal is not None else 0.0
+        d = float(dist[r, c]) * resolution
+        return Candidate(int(r), int(c), yaw, -d, 1.0, d)
+    return None
+
+
+def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None,
+              weights: ScoreWeights = ScoreWeights()) -> GoalPlan:
+    """The goal pose and ranked frontier candidates (see the module's docstring).
+
+    observed bool (H, W); labels int (H, W) in the label convention (completed, or partial with -1);
+    likelihood float (H, W) 0..1 (or 0..100 int8 percent, scaled); goals: goal layer indices (empty:
+    no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None."""
+    goals = tuple(int(g) for g in goals)
+    if not goals:
+        return GoalPlan()
+    observed = np.asarray(observed, bool)
+    labels = np.asarray(labels)
+    likelihood = np.asarray(likelihood)
+    if likelihood.dtype == np.int8:
+        likelihood = likelihood.astype(np.float32) / 100.0
+    likelihood = np.clip(np.asarray(likelihood, np.float32), 0.0, 1.0)
+    free = labels == FLOOR
+    if robot is not None:
+        robot = snap(robot, free, max(2.0, 0.5 / resolution))
+    if robot is not None:
+        source = np.zeros_like(free)
+        source[robot] = True
+        dist = geodesic(free, source)
+    else:
+        dist = np.full(free.shape, np.inf)
+    goal_cells = observed & np.isin(labels, [1 + g for g in goals])
+    if goal_cells.any():
+        pose = _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights)
+        if pose is not None:
+            return GoalPlan(pose, [pose], goal_seen=True)
+    region = likely_region(likelihood, observed) if weights.goal_dist > 0 or robot is None else None
+    onward = geodesic(free | region, region) if region is not None else np.zeros(free.shape)
+    return _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
+                           resolution, weights)
+
+
+def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weights) -> GoalPlan:
+    """dist: path length (cells) from the robot (None: no robot); onward: from the most likely goal
+    region (0: none)."""
+    front = frontier_cells(observed, free)
+    parts, count = ndimage.label(front, structure=np.ones((3, 3)))
+    if not count:
+        return GoalPlan()
+    radius = max(1, int(round(weights.radius_m / resolution)))
+    unseen = np.where(observed, 0.0, likelihood).astype(np.float32)
+    gain = ndimage.maximum_filter(unseen, size=2 * radius + 1, mode='constant')
+    dist_m = (dist if dist is not None else np.zeros(free.shape)) * resolution
+    ys, xs = np.nonzero(front)
+    onward_m = onward[ys, xs] * resolution
+    finite = np.isfinite(onward_m)
+    # a frontier with no known way on to the region counts as the farthest one
+    onward_m = np.where(finite, onward_m, onward_m[finite].max() if finite.any() else 0.0)
+    goal_dist = weights.goal_dist if dist is not None else max(weights.goal_dist, 1.0)
+    s = weights.gain_m * gain[ys, xs] - dist_m[ys, xs] - goal_dist * onward_m
+    ids = parts[ys, xs]
+    sizes = np.bincount(ids, minlength=count + 1)
+    s = np.where(np.isfinite(s), s, -np.inf)  # frontiers the robot cannot reach are out
+    keep = (sizes[ids] >= weights.min_frontier) & (s > -np.inf)
+    if not keep.any():
+        return GoalPlan()
+    ys, xs, ids, s = ys[keep], xs[keep], ids[keep], s[keep]
+    # each frontier's best cell: sort by score, the first of each id
+    order = np.lexsort((-s, ids))
+    first = order[np.r_[True, ids[order][1:] != ids[order][:-1]]]
+    best = first[np.argsort(-s[first], kind='stable')][:weights.max_candidates]
+    candidates = []
+    for i in best:
+        cell = (int(ys[i]), int(xs[i]))
+        target = _nearest_in(unseen > 0, cell, radius, unseen) if gain[cell] > 0 else None
+        if target is None:  # nothing likely: face the unobserved space next to the frontier
+            target = _nearest_in(~observed, cell, 2)
+        yaw = _heading(cell, target) if target is not None else 0.0
+        candidates.append(Candidate(cell[0], cell[1], yaw, float(s[i]), float(gain[cell]), float(dist_m[cell])))
+    return GoalPlan(candidates[0], candidates)
+
+
+def _origin_yaw(origin) -> float:
+    _, _, _, qx, qy, qz, qw = origin
+    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
+
+def cell_to_world(info, row, col, yaw: float = 0.0) -> tuple:
+    """A cell's centre and a grid heading -> (x, y, yaw) in the grid's frame (msg_adapters.GridInfo)."""
+    a = _origin_yaw(info.origin)
+    gx, gy = (col + 0.5) * info.resolution, (row + 0.5) * info.resolution
+    x = info.origin[0] + math.cos(a) * gx - math.sin(a) * gy
+    y = info.origin[1] + math.sin(a) * gx + math.cos(a) * gy
+    return x, y, math.atan2(math.sin(a + yaw), math.cos(a + yaw))
+
+
+def world_to_cell(info, x: float, y: float) -> tuple:
+    """(x, y) in the grid's frame -> (row, col) as floats (cell centres at whole numbers)."""
+    a = _origin_yaw(info.origin)
+    dx, dy = x - info.origin[0], y - info.origin[1]
+    gx = math.cos(a) * dx + math.sin(a) * dy
+    gy = -math.sin(a) * dx + math.cos(a) * dy
+    return gy / info.resolution - 0.5, gx / info.resolution - 0.5
+
+
+def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights()) -> GoalPlan:
+    """plan_goal on a fastmap_ros.completion.completer.CompletionResult (its published grids);
+    robot_xy: the robot's (x, y) in the map's frame, or None."""
+    robot = world_to_cell(result.info, *robot_xy) if robot_xy is not None else None
+    return plan_goal(result.observed, result.labels, result.goal_percent, result.goals,
+                     result.info.resolution, robot, weights)

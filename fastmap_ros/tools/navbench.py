@@ -1,0 +1,384 @@
+"""`python -m fastmap_ros navbench`: a 2D object-goal navigation benchmark on held-out floors.
+
+The agent starts on a floor's navigable space and looks for a goal category: perfect perception
+within 2.5 m along unobstructed rays (floor cells let rays through; walls and objects stop them and
+are seen), success once it stands within 1 m of any goal cell, a 50 m path budget, a new
+plan every 2 m (or sooner when its path turns out blocked). Policies, on the same episodes:
+
+- fbe: nearest frontier (path over known free cells);
+- fastmap: fastmap_ros.completion.goal_pose.plan_goal (the node's goal pose) on
+  MapCompleter's completion of the agent's map (path over known and predicted free cells), model calls batched
+  across episodes;
+- oracle: the same plan_goal on the true map and the true goal cells (goal_path_weight at least 1).
+
+Success: standing within 1 m of any cell of the goal category. Metrics as in Habitat: SR (success
+rate), SPL (success weighted by shortest-path length over the path taken), DTS (geodesic distance
+to the success region at the end, metres).
+
+Splits: gibson test = Merom_0, Onaga_0, val = Forkland_0 (floors the shipped model never trained on);
+procthor: sorted keys, a permutation with seed 0, the last 40 = test, the 40 before = val.
+"""
+import argparse
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from scipy import ndimage
+
+from fastmap_ros import settings
+from fastmap_ros.completion.colors import labels_to_rgb
+from fastmap_ros.completion.goal_pose import geodesic, plan_goal, ScoreWeights, SQRT2
+from msg_adapters import GridInfo, layers_to_labels
+
+RES = 0.05
+SENSE_M, SUCCESS_M, BUDGET_M, REPLAN_M = 2.5, 1.0, 50.0, 2.0
+MIN_START_M, MAX_START_M = 2.0, 30.0
+GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
+MIN_GOAL_CELLS = 10
+POLICIES = ('fbe', 'fastmap', 'oracle')
+SPLITS = {('gibson', 'test'): ('Merom_0', 'Onaga_0'), ('gibson', 'val'): ('Forkland_0',)}
+PROCTHOR_SPLIT = 40
+DATA = '../shared/data/{dataset}/train_maps.npz'
+PATH_RGB = {'fbe': (30, 90, 255), 'fastmap': (230, 20, 20), 'oracle': (0, 160, 0)}
+NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+
+
+class World:
+    """One true floor: navigable cells (the floor layer with its single-cell holes closed, minus
+    objects), the true label grid, and ray offsets for perception."""
+
+    def __init__(self, name: str, layers: np.ndarray):
+        layers = np.asarray(layers, bool)
+        self.name = name
+        objects = layers[1:].any(0)
+        floor = ndimage.binary_closing(layers[0], np.ones((3, 3), bool), border_value=0) | layers[0]
+        self.navigable = floor & ~objects
+        clean = layers.copy()
+        clean[0] = self.navigable
+        self.labels = layers_to_labels(clean.astype(np.float32)).astype(np.int8)
+        parts, count = ndimage.label(self.navigable, np.ones((3, 3)))
+        sizes = np.bincount(parts.ravel())
+        sizes[0] = 0
+        self.main = parts == int(sizes.argmax()) if count else np.zeros_like(self.navigable)
+        self.layers = layers
+        self._success = {}
+
+    @property
+    def shape(self):
+        return self.navigable.shape
+
+    def goal_cells(self, goal: int) -> np.ndarray:
+        return self.labels == 1 + goal
+
+    def success_region(self, goal: int) -> np.ndarray:
+        """Navigable cells within SUCCESS_M of a cell of the goal category."""
+        return self._goal_fields(goal)[0]
+
+    def success_field(self, goal: int) -> np.ndarray:
+        """Geodesic distance (m) over navigable cells to the success region of a goal."""
+        return self._goal_fields(goal)[1]
+
+    def _goal_fields(self, goal):
+        if goal not in self._success:
+            near = ndimage.distance_transform_edt(~self.goal_cells(goal)) * RES <= SUCCESS_M
+            near &= self.navigable
+            self._success[goal] = near, geodesic(self.navigable, near) * RES
+        return self._success[goal]
+
+
+def _ray_offsets(radius_cells: float, count: int = 720) -> np.ndarray:
+    """(count, steps, 2) int cell offsets along rays, half-cell steps out to the radius."""
+    angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
+    steps = np.arange(1, int(2 * radius_cells) + 1) * 0.5
+    dy = np.rint(np.sin(angles)[:, None] * steps[None]).astype(np.int64)
+    dx = np.rint(np.cos(angles)[:, None] * steps[None]).astype(np.int64)
+    return np.stack([dy, dx], -1)
+
+
+RAYS = _ray_offsets(SENSE_M / RES)
+
+
+@dataclass
+class Episode:
+    world: int
+    goal: int
+    start: tuple
+    optimal_m: float
+
+
+@dataclass
+class Agent:
+    world: World
+    episode: Episode
+    pos: tuple = None
+    observed: np.ndarray = None
+    travelled: float = 0.0
+    path: list = field(default_factory=list)
+    done: bool = False
+    success: bool = False
+    plans: int = 0
+
+    def __post_init__(self):
+        self.pos = tuple(self.episode.start)
+        self.observed = np.zeros(self.world.shape, bool)
+        self.path = [self.pos]
+        self.observe()
+
+    def observe(self):
+        H, W = self.world.shape
+        cells = RAYS + np.array(self.pos)
+        inside = (cells[..., 0] >= 0) & (cells[..., 0] < H) & (cells[..., 1] >= 0) & (cells[..., 1] < W)
+        cy, cx = np.clip(cells[..., 0], 0, H - 1), np.clip(cells[..., 1], 0, W - 1)
+        through = self.world.navigable[cy, cx] & inside
+        # a ray sees every cell up to and including the first that stops it
+        stopped_before = np.cumsum(~through, axis=1) - ~through
+        seen = inside & (stopped_before == 0)
+        self.observed[cy[seen], cx[seen]] = True
+        self.observed[self.pos] = True
+        if self.world.success_region(self.episode.goal)[self.pos]:
+            self.done = self.success = True
+
+    def partial_labels(self) -> np.ndarray:
+        return np.where(self.observed, self.world.labels, -1).astype(np.int8)
+
+    def move_to(self, target):
+        """Up to REPLAN_M along the shortest path over cells not known to be blocked, observing on
+        the way; stops early at success, the budget, or a newly seen obstacle on its way."""
+        passable = ~self.observed | self.world.navigable
+        goal = np.zeros_like(passable)
+        goal[target] = True
+        field_ = geodesic(passable, goal)
+        moved = 0.0
+        H, W = self.world.shape
+        while not self.done and moved < REPLAN_M and self.pos != tuple(target):
+            y, x = self.pos
+            best, step = None, None
+            for dy, dx in NEIGHBOURS:
+                ny, nx = y + dy, x + dx
+                if 0 <= ny < H and 0 <= nx < W and field_[ny, nx] < field_[y, x] and \
+                        (best is None or field_[ny, nx] < field_[best]):
+                    best, step = (ny, nx), SQRT2 if dy and dx else 1.0
+            if best is None:
+                break
+            if not self.world.navigable[best]:  # bumped into what it had not seen: plan again
+                self.observed[best] = True
+                break
+            self.pos = best
+            self.path.append(best)
+            self.travelled += step * RES
+            moved += step * RES
+            self.observe()
+            if self.travelled >= BUDGET_M:
+                self.done = True
+        return moved
+
+
+def load_worlds(dataset: str, split: str, path: str = None) -> list:
+    """[World] of a split: gibson test/val floors, or procthor's seeded split of sorted keys."""
+    z = np.load(path or DATA.format(dataset=dataset))
+    if dataset == 'gibson':
+        names = SPLITS[('gibson', split)]
+    else:
+        keys = sorted(k for k in z.files if not k.startswith('__'))
+        order = [keys[i] for i in np.random.default_rng(0).permutation(len(keys))]
+        names = order[-PROCTHOR_SPLIT:] if split == 'test' else order[-2 * PROCTHOR_SPLIT:-PROCTHOR_SPLIT]
+    return [World(n, z[n]) for n in names]
+
+
+def make_episodes(worlds, count: int, seed: int = 0) -> list:
+    """count episodes, round-robin over the worlds: a goal category present and reachable, a start
+    on the main navigable component MIN_START_M..MAX_START_M (geodesic) from success."""
+    rng = np.random.default_rng(seed)
+    episodes = []
+    for i in range(count * 20):
+        if len(episodes) == count:
+            break
+        w = i % len(worlds)
+        world = worlds[w]
+        goals = [g for g in GOAL_LAYERS if world.goal_cells(g).sum() >= MIN_GOAL_CELLS]
+        if not goals:
+            continue
+        goal = int(rng.choice(goals))
+        d = world.success_field(goal)
+        ok = world.main & (d >= MIN_START_M) & (d <= MAX_START_M)
+        ys, xs = np.nonzero(ok)
+        if not len(ys):
+            continue
+        k = int(rng.integers(len(ys)))
+        episodes.append(Episode(w, goal, (int(ys[k]), int(xs[k])), float(d[ys[k], xs[k]])))
+    return episodes
+
+
+def _plans(policy, agents, completer, weights, context):
+    """One plan per agent (GoalPlan), model calls in one batch for fastmap."""
+    if policy == 'fastmap':
+        inputs = []
+        for a in agents:
+            labels, box = a.partial_labels(), _window(a, context)
+            crop = labels[box]
+            info = GridInfo(crop.shape[1], crop.shape[0], RES, (0, 0, 0, 0, 0, 0, 1), 'map', (0, 0))
+            inputs.append((crop, info, (a.episode.goal,)))
+        results = completer.complete_labels_many(inputs)
+        out = []
+        for a, r in zip(agents, results):
+            box = _window(a, context)
+            labels = a.partial_labels()
+            likelihood = np.zeros(labels.shape, np.float32)
+            labels[box] = r.labels
+            likelihood[box] = r.goal_percent.astype(np.float32) / 100.0
+            out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights))
+        return out
+    out = []
+    for a in agents:
+        if policy == 'fbe':
+            labels, likelihood, w = a.partial_labels(), np.zeros(a.world.shape, np.float32), \
+                replace(weights, gain_m=0.0, goal_dist=0.0)
+        else:  # oracle: the exact path on to the goal is worth taking into account
+            labels, w = a.world.labels, replace(weights, goal_dist=max(weights.goal_dist, 1.0))
+            likelihood = a.world.goal_cells(a.episode.goal).astype(np.float32)
+        out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w))
+    return out
+
+
+def _window(agent, context):
+    """The part of the map given to the model: all of it, or a context x context square around the agent."""
+    if context <= 0:
+        return np.s_[:, :]
+    H, W = agent.world.shape
+    y0 = min(max(0, agent.pos[0] - context // 2), max(0, H - context))
+    x0 = min(max(0, agent.pos[1] - context // 2), max(0, W - context))
+    return np.s_[y0:y0 + context, x0:x0 + context]
+
+
+def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(), context=0, progress=None):
+    """-> [Agent] after every episode ended, in episode order (agents advance in lockstep)."""
+    agents = [Agent(worlds[e.world], e) for e in episodes]
+    while True:
+        active = [a for a in agents if not a.done]
+        if not active:
+            return agents
+        for a, plan in zip(active, _plans(policy, active, completer, weights, context)):
+            a.plans += 1
+            moved = a.move_to((plan.pose.row, plan.pose.col)) if plan.pose is not None else 0.0
+            if plan.pose is None or moved == 0.0 and not a.done:
+                a.done = True  # nowhere to go, or stuck
+            if a.done and progress is not None:
+                progress.update(1)
+
+
+def metrics(agents) -> dict:
+    """SR and SPL in percent, DTS in metres, as in Habitat."""
+    sr, spl, dts = [], [], []
+    for a in agents:
+        opt = a.episode.optimal_m
+        sr.append(float(a.success))
+        spl.append(float(a.success) * opt / max(a.travelled, opt))
+        d = a.world.success_field(a.episode.goal)[a.pos]
+        dts.append(0.0 if a.success else float(d) if np.isfinite(d) else opt)
+    return {'SR': 100 * np.mean(sr), 'SPL': 100 * np.mean(spl), 'DTS': float(np.mean(dts)),
+            'episodes': len(agents), 'path_m': float(np.mean([a.travelled for a in agents]))}
+
+
+def table(results: dict) -> str:
+    lines = ['| policy | SR | SPL | DTS m | mean path m | episodes |', '|---|---|---|---|---|---|']
+    for name, m in results.items():
+        lines.append(f"| {name} | {m['SR']:.1f} | {m['SPL']:.1f} | {m['DTS']:.2f} | {m['path_m']:.1f} | "
+                     f"{m['episodes']} |")
+    return '\n'.join(lines)
+
+
+def picture(runs: dict, worlds, episodes, path: str, count: int = 4, scale: int = 3):
+    """The first `count` episodes side by side: each policy's path over the true map, the start as
+    a black square, the goal cells outlined in black; -> path."""
+    from PIL import Image, ImageDraw
+    tiles = []
+    for i, e in enumerate(episodes[:count]):
+        world = worlds[e.world]
+        rgb = labels_to_rgb(world.labels).copy()
+        goal = world.goal_cells(e.goal)
+        rgb[goal & ~ndimage.binary_erosion(goal)] = (0, 0, 0)
+        img = Image.fromarray(np.ascontiguousarray(rgb[::-1])).resize(
+            (world.shape[1] * scale, world.shape[0] * scale), Image.NEAREST)
+        draw = ImageDraw.Draw(img)
+        H = world.shape[0]
+        for policy, agents in runs.items():
+            pts = [((c + 0.5) * scale, (H - r - 0.5) * scale) for r, c in agents[i].path]
+            if len(pts) > 1:
+                draw.line(pts, fill=PATH_RGB.get(policy, (0, 0, 0)), width=2)
+        sy, sx = e.start
+        draw.rectangle([sx * scale - 4, (H - sy) * scale - 4, sx * scale + 4, (H - sy) * scale + 4], fill='black')
+        draw.text((4, 4), f'{world.name} goal {e.goal} ' + ' '.join(
+            f'{p}:{"ok" if a[i].success else "fail"}' for p, a in runs.items()), fill='black')
+        tiles.append(img)
+    if not tiles:
+        return None
+    width = sum(t.width for t in tiles) + 8 * (len(tiles) + 1)
+    canvas = Image.new('RGB', (width, max(t.height for t in tiles) + 16), 'white')
+    x = 8
+    for t in tiles:
+        canvas.paste(t, (x, 8))
+        x += t.width + 8
+    canvas.save(path)
+    return path
+
+
+def benchmark(worlds, episodes, policies, completer=None, weights=ScoreWeights(), context=0, progress=True):
+    """-> ({policy: metrics}, {policy: [Agent]}, {policy: seconds})."""
+    from tqdm import tqdm
+    results, runs, seconds = {}, {}, {}
+    for policy in policies:
+        t0 = time.perf_counter()
+        with tqdm(total=len(episodes), desc=policy, disable=not progress, leave=False) as bar:
+            runs[policy] = run_policy(policy, worlds, episodes, completer, weights, context, bar)
+        seconds[policy] = time.perf_counter() - t0
+        results[policy] = metrics(runs[policy])
+    return results, runs, seconds
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog='python -m fastmap_ros navbench', description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--dataset', choices=('gibson', 'procthor'), default='gibson')
+    ap.add_argument('--split', choices=('test', 'val'), default='test')
+    ap.add_argument('--data', default=None, help=f'maps .npz (default: {DATA})')
+    ap.add_argument('--episodes', type=int, default=50)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--policies', default=','.join(POLICIES))
+    ap.add_argument('--context-cells', type=int, default=0,
+                    help='cells of the square around the agent given to the model; 0 = the whole map (default)')
+    ap.add_argument('--picture', default='navbench.png', help='PNG of the first episodes (default navbench.png)')
+    ap.add_argument('--no-progress', action='store_true')
+    settings.add_options(ap, ['model_path', 'threads', 'backend', 'context_decoder', 'window_overlap',
+                              'likelihood_smoothing', 'goal_gain_m', 'goal_gain_radius_m', 'goal_path_weight'],
+                         model_path={'help': 'model .safetensors (default: the shipped one)'})
+    args = ap.parse_args(argv)
+    settings.check_args(ap, args, ['threads', 'window_overlap', 'likelihood_smoothing', 'goal_gain_m',
+                                   'goal_gain_radius_m', 'goal_path_weight'])
+    policies = [p.strip() for p in args.policies.split(',') if p.strip()]
+    if set(policies) - set(POLICIES):
+        ap.error(f'--policies: one or more of {", ".join(POLICIES)}')
+    weights = goal_weights(args)
+    worlds = load_worlds(args.dataset, args.split, args.data)
+    episodes = make_episodes(worlds, args.episodes, args.seed)
+    completer = None
+    if 'fastmap' in policies:
+        from fastmap_ros.completion.completer import MapCompleter
+        completer = MapCompleter(model_path=args.model_path or None, threads=args.threads, backend=args.backend,
+                                 use_context=args.context_decoder, overlap=args.window_overlap,
+                                 smoothing=args.likelihood_smoothing)
+    t0 = time.perf_counter()
+    results, runs, seconds = benchmark(worlds, episodes, policies, completer, weights, args.context_cells,
+                                       not args.no_progress)
+    print(f'{args.dataset} {args.split}: {len(episodes)} episodes on {len(worlds)} maps, seed {args.seed}; '
+          f'gain_m={weights.gain_m} radius_m={weights.radius_m} goal_dist={weights.goal_dist} '
+          f'smoothing={args.likelihood_smoothing} context={args.context_cells or "whole map"}')
+    print(table(results))
+    print('seconds: ' + ', '.join(f'{p} {s:.0f}' for p, s in seconds.items())
+          + f'; total {time.perf_counter() - t0:.0f}')
+    if args.picture:
+        print(picture(runs, worlds, episodes, args.picture))
+    return 0
+
+
+def goal_weights(args) -> ScoreWeights:
+    return ScoreWeights(gain_m=args.goal_gain_m, radius_m=args.goal_gain_radius_m, goal_dist=args.goal_path_weight)

@@ -1,0 +1,132 @@
+"""fastmap_ros.completion.goal_pose on tiny hand-built maps whose answers are known."""
+import math
+
+import numpy as np
+
+from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, plan_goal, ScoreWeights,
+                                              world_to_cell)
+from msg_adapters import GridInfo
+
+RES = 0.1
+CHAIR = 1  # goal layer index; its label is 2
+FLOOR, WALL, UNKNOWN = 1, 0, -1
+
+
+def test_geodesic_goes_round_a_wall_without_cutting_corners():
+    free = np.ones((5, 6), bool)
+    free[1:4, 2] = False
+    source = np.zeros_like(free)
+    source[2, 0] = True
+    d = geodesic(free, source)
+    assert d[2, 1] == 1 and np.isinf(d[2, 2])
+    assert math.isclose(d[0, 2], 2 + 2 ** 0.5)  # up, then diagonal round the wall's end
+    assert math.isclose(d[1, 3], d[0, 3] + 1)  # no diagonal step past the wall's corner
+    assert np.isinf(geodesic(free, np.zeros_like(free))).all()
+
+
+def test_seen_goal_gives_a_pose_next_to_it_facing_it():
+    labels = np.full((20, 20), FLOOR, np.int8)
+    labels[9:11, 15:17] = 1 + CHAIR
+    observed = np.ones(labels.shape, bool)
+    plan = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2))
+    pose = plan.pose
+    assert plan.goal_seen and pose is not None
+    assert labels[pose.row, pose.col] == FLOOR and observed[pose.row, pose.col]
+    # the free cell within approach_m (0.5 m) of the chair nearest the robot, facing the chair (+col)
+    assert pose.row in (9, 10) and pose.col == 10 and abs(pose.yaw) < 0.2
+    assert math.isclose(pose.distance_m, 0.8, abs_tol=1e-6)
+    near = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2),
+                     weights=ScoreWeights(approach_m=0.1))
+    assert near.pose.col == 14 and abs(near.pose.yaw) < 0.2
+    # from the far side: the pose is on that side, facing -col
+    other = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 19)).pose
+    assert other.col >= 17 and abs(abs(other.yaw) - math.pi) < 0.2
+
+
+def half_seen_room(likely_row=25):
+    """30 x 30 floor, the left half (cols < 15) observed; the goal likely near (likely_row, 22)."""
+    labels = np.full((30, 30), FLOOR, np.int8)
+    observed = np.zeros(labels.shape, bool)
+    observed[:, :15] = True
+    likelihood = np.zeros(labels.shape, np.float32)
+    likelihood[likely_row - 1:likely_row + 2, 21:24] = 0.9
+    return observed, labels, likelihood
+
+
+def test_unseen_goal_without_a_robot_gives_the_frontier_cell_nearest_high_likelihood():
+    observed, labels, likelihood = half_seen_room()
+    assert frontier_cells(observed, labels == FLOOR)[:, 14].all()
+    plan = plan_goal(observed, labels, likelihood, [CHAIR], RES)
+    pose = plan.pose
+    assert not plan.goal_seen
+    assert pose.col == 14 and abs(pose.row - 25) <= 1
+    assert abs(pose.yaw) < 0.3  # facing the likely region across the frontier
+    # the partial map itself (unknown cells -1, no completion) still finds the frontier
+    partial = np.where(observed, labels, UNKNOWN)
+    assert plan_goal(observed, partial, likelihood, [CHAIR], RES).pose.col == 14
+
+
+def test_unseen_goal_with_a_robot_goes_to_the_likely_end_of_the_frontier():
+    observed, labels, likelihood = half_seen_room(likely_row=25)
+    onward = ScoreWeights(goal_dist=1.0)
+    plan = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(15, 5), weights=onward)
+    # on the likely side of the robot's row, on a shortest way from the robot to the likely region
+    assert plan.pose.col == 14 and plan.pose.row >= 18
+    far = plan_goal(observed, labels, half_seen_room(likely_row=4)[2], [CHAIR], RES, robot=(15, 5), weights=onward)
+    assert far.pose.col == 14 and far.pose.row <= 11
+    # without the onward path: the nearest frontier cell that has the region within goal_gain_radius_m
+    local = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(15, 5),
+                      weights=ScoreWeights(goal_dist=0.0, radius_m=0.8))
+    assert local.pose.col == 14 and local.pose.row == 16 and local.pose.gain > 0.8
+
+
+def corridor(left_gain, right_gain, robot_col, length=60):
+    """A 3-cell corridor, observed in the middle (cols 15..44): frontiers at both ends."""
+    labels = np.full((3, length), FLOOR, np.int8)
+    observed = np.zeros(labels.shape, bool)
+    observed[:, 15:45] = True
+    likelihood = np.zeros(labels.shape, np.float32)
+    likelihood[:, :15] = left_gain
+    likelihood[:, 45:] = right_gain
+    return plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(1, robot_col),
+                     weights=ScoreWeights(gain_m=5.0, radius_m=1.0, goal_dist=0.0, min_frontier=1))
+
+
+def test_ranking_prefers_a_near_high_gain_frontier_over_a_far_one():
+    plan = corridor(0.8, 0.8, robot_col=20)  # same gain, left one 0.5 m, right one 2.4 m away
+    assert plan.pose.col == 15 and len(plan.candidates) == 2 and plan.candidates[1].col == 44
+    assert plan.candidates[0].score > plan.candidates[1].score
+    # gain against distance: a certain goal 1.9 m further on is worth it at gain_m = 5 m
+    assert corridor(0.0, 1.0, robot_col=20).pose.col == 44
+    # ... a faint one is not
+    assert corridor(0.0, 0.1, robot_col=20).pose.col == 15
+
+
+def test_no_free_path_no_goal_and_no_frontier():
+    labels = np.full((20, 20), FLOOR, np.int8)
+    labels[5:10, 5] = labels[5:10, 9] = labels[5, 5:10] = labels[9, 5:10] = WALL  # a closed box
+    observed = np.zeros(labels.shape, bool)
+    observed[4:11, 4:11] = True
+    likelihood = np.full(labels.shape, 0.5, np.float32)
+    inside = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(7, 7))
+    assert inside.pose is None and inside.candidates == []  # frontiers outside, none reachable
+    outside = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(4, 4))
+    assert outside.pose is not None and not (5 <= outside.pose.row <= 9 and 5 <= outside.pose.col <= 9)
+    assert plan_goal(observed, labels, likelihood, [], RES, robot=(4, 4)).pose is None  # no goal
+    everything = np.ones(labels.shape, bool)
+    assert plan_goal(everything, labels, likelihood, [CHAIR], RES, robot=(4, 4)).pose is None
+    # a seen goal the robot cannot reach: still the pose next to it
+    labels[7, 7] = 1 + CHAIR
+    seen = plan_goal(everything, labels, likelihood, [CHAIR], RES, robot=(1, 1))
+    assert seen.goal_seen and max(abs(seen.pose.row - 7), abs(seen.pose.col - 7)) == 1
+
+
+def test_cells_and_world_coordinates_round_trip_on_a_turned_grid():
+    yaw = 0.7
+    info = GridInfo(40, 30, 0.05, (1.0, -2.0, 0.0, 0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)), 'map')
+    x, y, heading = cell_to_world(info, 12, 7, 0.3)
+    assert math.isclose(heading, 1.0)
+    row, col = world_to_cell(info, x, y)
+    assert math.isclose(row, 12, abs_tol=1e-9) and math.isclose(col, 7, abs_tol=1e-9)
+    x0, y0, _ = cell_to_world(info, -0.5, -0.5)
+    assert math.isclose(x0, 1.0, abs_tol=1e-9) and math.isclose(y0, -2.0, abs_tol=1e-9)

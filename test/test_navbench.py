@@ -1,0 +1,61 @@
+"""`navbench` on a tiny generated floor built so that knowing the goal must win: a corridor whose
+nearest frontier (just behind a couch, to the left) leads into a dead end, with the chair at the far
+right end."""
+import numpy as np
+import pytest
+
+from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.tools import navbench
+
+CHAIR, COUCH = 1, 2
+
+
+def dead_end_corridor() -> np.ndarray:
+    layers = np.zeros((16, 60, 400), bool)
+    layers[0, 20:40, 10:390] = True  # a 1 m wide, 19 m long corridor
+    layers[COUCH, 20:37, 80:85] = True  # leaves a 15 cm gap to the left
+    layers[CHAIR, 25:35, 380:390] = True
+    layers[0] &= ~layers[1:].any(0)
+    return layers
+
+
+@pytest.fixture(scope='module')
+def run():
+    world = navbench.World('dead_end', dead_end_corridor())
+    starts = [(30, 95), (24, 100)]
+    episodes = [navbench.Episode(0, CHAIR, s, float(world.success_field(CHAIR)[s])) for s in starts]
+    completer = MapCompleter(threads=1, backend='torch', use_context=False)
+    return navbench.benchmark([world], episodes, navbench.POLICIES, completer, progress=False)
+
+
+def test_table_lists_every_policy_with_habitat_metrics(run):
+    results, runs, seconds = run
+    assert list(results) == list(navbench.POLICIES) == list(seconds)
+    lines = navbench.table(results).splitlines()
+    assert lines[0] == '| policy | SR | SPL | DTS m | mean path m | episodes |'
+    assert [line.split('|')[1].strip() for line in lines[2:]] == list(navbench.POLICIES)
+    for m in results.values():
+        assert m['episodes'] == 2 and 0 <= m['SR'] <= 100 and 0 <= m['SPL'] <= m['SR'] and m['DTS'] >= 0
+    for agents in runs.values():
+        for a in agents:  # every step is to a neighbouring navigable cell, within the budget
+            steps = np.abs(np.diff(np.array(a.path), axis=0)).max(1)
+            assert steps.max() == 1 and all(a.world.navigable[c] for c in a.path)
+            assert a.travelled <= navbench.BUDGET_M + 0.1
+
+
+def test_oracle_beats_nearest_frontier_where_it_must(run):
+    results, runs, _ = run
+    fbe, oracle = results['fbe'], results['oracle']
+    assert oracle['SR'] == fbe['SR'] == 100.0
+    assert oracle['SPL'] > 90.0  # straight to the chair
+    assert fbe['SPL'] < oracle['SPL'] - 15.0  # first into the dead end behind the couch
+    assert min(c[1] for c in runs['fbe'][0].path) < 80 <= min(c[1] for c in runs['oracle'][0].path)
+
+
+def test_picture_is_written(run, tmp_path):
+    results, runs, _ = run
+    from PIL import Image
+    world = runs['fbe'][0].world
+    path = navbench.picture(runs, [world], [a.episode for a in runs['fbe']], str(tmp_path / 'nb.png'))
+    with Image.open(path) as img:
+        assert img.width > world.shape[1] and img.height > world.shape[0]
