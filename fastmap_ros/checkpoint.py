@@ -8,7 +8,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
 from .config import DEFAULTS, _merge
-from .context_decoder import ContextDecoder
+from .context_decoder import build_context_decoder, ContextDecoder
 from .layers import NUM_LAYERS
 from .tokenizer import BitVAE
 from .transformer import MaskTransformer
@@ -82,7 +82,7 @@ def load_context_decoder(path: str, cfg: dict):
     kw = dict(cfg['context_decoder'])
     if 'goal_bias' in kw:  # files of session 3: one offset for every goal layer
         kw['goal_offsets'] = [float(kw.pop('goal_bias'))] * kw.get('layers', NUM_LAYERS)
-    module = ContextDecoder(**kw)
+    module = build_context_decoder(kw)
     _load_state(module, _read_part(path, 'context'), path, 'context')
     return module
 

@@ -113,3 +113,101 @@ def masked_loss(logits: torch.Tensor, target: torch.Tensor, masked: torch.Tensor
     else:
         goal_loss = logits.new_zeros(())
     return bce + iou_loss + goal_loss, bce, iou_loss, goal_loss
+
+
+DISTANCE_SCALE = 16.0  # cells: the distance input is min(d, 4 * 16) / 16, d to the nearest observed cell
+
+
+class ResidualDecoder(nn.Module):
+    """Nearest fill plus a learned correction: logits = a_c * nearest_c + b_c (+ on the goal layer
+    of a goal case: g_c * patch decode + h_c * goal likelihood) + delta, where delta comes from a
+    small U-Net at 1/4 and 1/8 resolution whose last layer starts at zero. Untrained (a = 6, b = -3,
+    g = 6, h = 0, delta = 0) it is exactly nearest fill, with the goal layer's patch decode OR-ed in
+    on goal cases, so training starts from that score and learns only what improves on it.
+
+    Inputs (35 channels, all at full resolution, read once by a 4 x 4 stride-4 stem): nearest fill
+    (16), observed (1), distance to the nearest observed cell (1, scaled by DISTANCE_SCALE), patch
+    decode of the completed tokens (16), goal likelihood (1); the goal enters as an embedding added
+    to the stem's features. delta is produced at 1/4 resolution as 16 x 16 values per cell (one per
+    layer and sub-cell) and pixel-shuffled to full resolution, so the full-resolution work is a
+    few element-wise operations.
+
+    After training, per layer (ContextDecoder's offsets and goal_offsets, fitted on validation
+    cases) each threshold moves, and `nearest_layers` (16 bools) replaces a layer by plain nearest
+    fill outside goal cases of that layer, where the model measured worse than nearest fill.
+    goal_output: 'transformer' (the goal likelihood is the transformer's, as the patch decoder
+    gives it), 'decoder' (the decoder's probability of the goal layer on masked cells) or 'mean'
+    (the mean of the two)."""
+
+    needs_distance = True
+    GOAL_OUTPUTS = ('transformer', 'decoder', 'mean')
+
+    def __init__(self, width: int = 32, deep: int = 64, blocks: int = 2, layers: int = NUM_LAYERS,
+                 offsets=None, goal_offsets=None, nearest_layers=None, goal_output: str = 'transformer',
+                 kind: str = 'residual'):
+        super().__init__()
+        if goal_output not in self.GOAL_OUTPUTS:
+            raise ValueError(f'goal_output must be one of {self.GOAL_OUTPUTS}')
+        self.layers, self.goal_output = layers, goal_output
+
+        def vec(v, default):
+            t = torch.full((layers,), float(default)) if v is None else torch.tensor(v, dtype=torch.float32)
+            if t.shape != (layers,):
+                raise ValueError(f'offsets, goal_offsets and nearest_layers need {layers} values each')
+            return t
+        self.offsets, self.goal_offsets = vec(offsets, 0.0), vec(goal_offsets, 0.0)
+        self.nearest_layers = vec(nearest_layers, 0.0) > 0.5
+        self.stem = nn.Conv2d(2 * layers + 3, width, STRIDE, stride=STRIDE)
+        self.goal = nn.Embedding(layers, width)  # row 0 (floor, never a goal) stands for no goal
+        self.enc = ResBlock(width)
+        self.down = nn.Conv2d(width, deep, 3, stride=2, padding=1)
+        self.mid = nn.Sequential(*[ResBlock(deep) for _ in range(blocks)])
+        self.up = nn.ConvTranspose2d(deep, width, 2, stride=2)
+        self.dec = ResBlock(width)
+        self.head = nn.Conv2d(width, layers * STRIDE * STRIDE, 1)
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+        self.near_w = nn.Parameter(torch.full((layers,), 6.0))
+        self.bias = nn.Parameter(torch.full((layers,), -3.0))
+        self.goal_dec_w = nn.Parameter(torch.full((layers,), 6.0))
+        self.goal_like_w = nn.Parameter(torch.zeros(layers))
+
+    def forward(self, decoded, layers, observed, nearest, likelihood, goals, distance=None):
+        """decoded, nearest: (B, C, H, W) in [0, 1]; layers unused (nearest holds the observed
+        cells); observed (B, H, W) bool; likelihood (B, H, W); goals (B,) 1..C-1 or -1;
+        distance (B, H, W) cells to the nearest observed cell (None: 0). H, W multiples of 8."""
+        B, C, H, W = decoded.shape
+        obs = observed.unsqueeze(1).to(decoded.dtype)
+        dist = (torch.zeros_like(obs) if distance is None
+                else distance.unsqueeze(1).to(decoded.dtype).clamp(max=4 * DISTANCE_SCALE) / DISTANCE_SCALE)
+        x = self.stem(torch.cat([nearest, obs, dist, decoded, likelihood.unsqueeze(1)], 1))
+        x = x + self.goal(goals.clamp_min(0)).unsqueeze(-1).unsqueeze(-1)
+        skip = self.enc(x)
+        y = self.dec(skip + self.up(self.mid(self.down(skip))))
+        delta = F.pixel_shuffle(self.head(F.gelu(y)), STRIDE)
+        base = self.near_w.view(1, C, 1, 1) * nearest + (self.bias + self.offsets).view(1, C, 1, 1)
+        out = delta + base
+        rows = torch.nonzero(goals >= 1).flatten()
+        if self.nearest_layers.any():
+            plain = 3.0 * (2 * nearest - 1)
+            out = torch.where(self.nearest_layers.view(1, C, 1, 1), plain, out)
+        if len(rows):
+            g = goals[rows]
+            goal_logit = (delta[rows, g] + self.near_w[g].view(-1, 1, 1) * nearest[rows, g]
+                          + (self.bias + self.goal_offsets)[g].view(-1, 1, 1)
+                          + self.goal_dec_w[g].view(-1, 1, 1) * decoded[rows, g]
+                          + self.goal_like_w[g].view(-1, 1, 1) * likelihood[rows])
+            out = out.index_put((rows, g), goal_logit)
+        return out
+
+
+def build_context_decoder(kw: dict):
+    """The decoder a model file's `context_decoder` config names: kind 'residual' (ResidualDecoder)
+    or, without a kind, the ContextDecoder."""
+    kw = dict(kw)
+    kind = kw.pop('kind', 'context')
+    if kind == 'residual':
+        return ResidualDecoder(**kw)
+    if kind != 'context':
+        raise ValueError(f'context_decoder kind must be context or residual, not {kind!r}')
+    return ContextDecoder(**kw)

@@ -12,12 +12,13 @@ import numpy as np
 import torch
 
 from .baselines import nearest_fill, nearest_observed_fill, observed_only
-from .checkpoint import DEFAULT_MODEL, PACKAGE_DIR, read_metadata
+from .checkpoint import DEFAULT_MODEL, PACKAGE_DIR
 from .data import load_floors, objmask50_cases
 from .inference import DECODE_MODES, FastMap
 from .layers import GRID, NUM_LAYERS, PATCH
 from .tokenizer import patches_to_map
 from .metrics import ObjMaskMetrics
+from .splits import DATASETS, PARTS, split_floors
 
 # trained like the default but with random masks only and no goal token (not installed with the wheel)
 ABLATION_MODEL = os.path.join(PACKAGE_DIR, 'models', 'ablation', 'fastmap_wo_obmask.safetensors')
@@ -45,8 +46,10 @@ def token_ceiling(model: FastMap, context: bool = False):
         decoded = patches_to_map(model.table[tokens].view(1, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
         if context:
             lay, obs = torch.from_numpy(layers[None]), torch.from_numpy(observed[None])
-            nearest = torch.from_numpy(nearest_fill(layers[None], observed[None]))
-            decoded = torch.sigmoid(model.context(decoded, lay, obs, nearest, decoded[:, goal], torch.tensor([goal])))
+            nearest, dist = nearest_fill(layers[None], observed[None], return_distance=True)
+            extra = (torch.from_numpy(dist),) if getattr(model.context, 'needs_distance', False) else ()
+            decoded = torch.sigmoid(model.context(decoded, lay, obs, torch.from_numpy(nearest),
+                                                  decoded[:, goal], torch.tensor([goal]), *extra))
         probs = np.where(observed[None], layers, decoded[0].numpy())
         return probs.astype(np.float32), probs[goal]
     return run
@@ -69,18 +72,26 @@ def evaluate(predictor, cases, oracle: bool = False) -> dict:
 
 
 def add_tuning_args(ap: argparse.ArgumentParser):
-    """The options of the scripts that compare or fit models on tuning cases of the held-out floors
-    (seed 1 by default, not the seed-0 cases the README reports)."""
-    ap.add_argument('--maps', default=GIBSON_MAPS)
-    ap.add_argument('--cases', type=int, default=200)
+    """The options of the scripts that compare or fit models on tuning cases: the validation split
+    of params/splits.yaml (Gibson Forkland_0; ProcTHOR's validation houses), seed 1 by default.
+    The test split (Gibson Merom_0 and Onaga_0, ProcTHOR's test houses) is for reporting only."""
+    ap.add_argument('--dataset', default='gibson',
+                    help="validation split(s) to tune on: gibson, procthor or 'gibson,procthor'")
+    ap.add_argument('--maps', default=None, help="maps file (default: the split's); one dataset only")
+    ap.add_argument('--cases', type=int, default=200, help='cases per dataset')
     ap.add_argument('--seed', type=int, default=1)
     ap.add_argument('--threads', type=int, default=2)
 
 
-def tuning_cases(args, model_path: str):
-    """-> (the model file's val_floors, objmask50 cases from them per add_tuning_args' options)."""
-    val = json.loads(read_metadata(model_path)['config'])['train']['val_floors']
-    return val, objmask50_cases(load_floors(args.maps, names=val), args.cases, args.seed)
+def tuning_cases(args, model_path: str = None):
+    """-> (the validation floors or houses, objmask50 cases from them per add_tuning_args' options).
+    model_path is not read: the split lives in params/splits.yaml, not in the model file."""
+    names, cases = [], []
+    for dataset in args.dataset.split(','):
+        floors = split_floors(dataset, 'val', maps=args.maps)
+        names += sorted(floors) if dataset == 'gibson' else [f'{len(floors)} ProcTHOR val houses']
+        cases += objmask50_cases(floors, args.cases, args.seed)
+    return names, cases
 
 
 TUNING_COLUMNS = ('mIoU_masked', 'masked_F1', 'sSR', 'goal_precision_1m', 'GL@1m')
@@ -106,9 +117,12 @@ def _size(model: FastMap) -> str:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m fastmap_ros eval', description=__doc__)
-    ap.add_argument('--maps', default=GIBSON_MAPS)
+    ap.add_argument('--maps', default=None, help="maps file (default: --dataset's)")
     ap.add_argument('--floors', default=None,
-                    help="comma-separated floors (default: the model's held-out val_floors; 'all' for every floor)")
+                    help="comma-separated floors of --maps ('all' for every floor); default: --dataset's --split")
+    ap.add_argument('--dataset', choices=DATASETS, default='gibson', help='params/splits.yaml dataset')
+    ap.add_argument('--split', choices=PARTS, default='test',
+                    help='params/splits.yaml part (test: report only; val: for tuning)')
     ap.add_argument('--cases', type=int, default=300)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--model', default=DEFAULT_MODEL)
@@ -119,16 +133,17 @@ def main(argv=None):
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
     ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--json', default=None, help='also write the rows as JSON here')
+    ap.add_argument('--quick', action='store_true',
+                    help='only FastMap, its patch decoder and nearest fill (no ablation, VQ-VAE, ceiling rows)')
+    ap.add_argument('--per-layer', action='store_true', help='also print masked IoU per layer')
     args = ap.parse_args(argv)
-    if args.floors == 'all':
-        names = None
-    elif args.floors:
-        names = args.floors.split(',')
+    if args.floors:
+        floors = load_floors(args.maps or GIBSON_MAPS, names=None if args.floors == 'all' else args.floors.split(','))
     else:
-        names = json.loads(read_metadata(args.model)['config'])['train']['val_floors']
-    floors = load_floors(args.maps, names=names)
+        floors = split_floors(args.dataset, args.split, maps=args.maps)
     cases = objmask50_cases(floors, args.cases, args.seed)
-    print(f'objmask50: {len(cases)} cases from {sorted(floors)} (seed {args.seed})')
+    where = sorted(floors) if len(floors) <= 5 else f'{len(floors)} maps of {args.dataset} {args.split}'
+    print(f'objmask50: {len(cases)} cases from {where} (seed {args.seed})')
     rows = {}
     model = FastMap(args.model, threads=args.threads, decode=args.decode)
     rows['FastMap'] = evaluate(model_predictor(model, True), cases)
@@ -138,6 +153,8 @@ def main(argv=None):
         rows['FastMap, patch decoder only'] = evaluate(model_predictor(model, True), cases)
         rows['FastMap, patch decoder only']['size'] = _size(model)
         model.use_context = True
+    if args.quick:
+        args.ablation_model = args.vqvae_model = None
     if args.ablation_model and os.path.exists(args.ablation_model):
         ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode)
         rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)
@@ -147,7 +164,20 @@ def main(argv=None):
         rows['FastMap-VQVAE'] = evaluate(model_predictor(vqvae, True), cases)
         rows['FastMap-VQVAE']['size'] = _size(vqvae)
     rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
-    rows['observed-only'] = evaluate(observed_only, cases)
+    if not args.quick:
+        rows['observed-only'] = evaluate(observed_only, cases)
+    print(format_table(rows) if args.quick else '', end='\n' if args.quick else '')
+    if args.per_layer:
+        names = model.layer_names
+        print('| masked IoU | ' + ' | '.join(names) + ' |')
+        for name, r in rows.items():
+            cells = ('-' if v is None else f'{v:.1f}' for v in r['masked_iou_per_layer'])
+            print(f'| {name} | ' + ' | '.join(cells) + ' |')
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(rows, f, indent=1)
+    if args.quick:
+        return
     rows['(ceiling: true tokens)'] = evaluate(token_ceiling(model), cases, oracle=True)
     rows['(ceiling: true tokens)']['size'] = 'oracle'
     if model.context is not None:

@@ -121,10 +121,11 @@ class FastMap:
         return torch.softmax(logits.float(), -1)
 
     @torch.no_grad()
-    def patch_decode(self, layers, observed, goals, conditional: bool = True):
+    def patch_decode(self, layers, observed, goals, conditional: bool = True, return_tokens: bool = False):
         """The tokenizer's decode of the completed token grid, before the context decoder and
         paste-back. Tensors in: layers (B, 16, 224, 224) float, observed (B, 224, 224) bool, goals (B,)
-        int64. Returns (decoded (B, 16, 224, 224), goal likelihood (B, 224, 224)) tensors."""
+        int64. Returns (decoded (B, 16, 224, 224), goal likelihood (B, 224, 224)) tensors, and with
+        return_tokens (argmax decoding only) the completed token grid (B, 196) as a third."""
         B = layers.shape[0]
         runner = self._runner  # read once: a background preparation may switch it
         if runner is None:
@@ -147,16 +148,27 @@ class FastMap:
             rows = masked & (g == goal).view(B, 1)
             gl[rows] = probs[rows] @ goal_table[:, goal]
         gl = patches_to_map(gl.view(B, GRID, GRID, 1, PATCH, PATCH))[:, 0]
-        return out, torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+        gl = torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+        if return_tokens:
+            if self.decode != 'argmax':
+                raise ValueError('return_tokens needs argmax decoding')
+            own = own.clone()
+            own[masked] = probs_m.argmax(-1)
+            return out, gl, own
+        return out, gl
 
     @torch.no_grad()
     def context_logits(self, layers, observed, goals, conditional: bool = True):
         """The context decoder's per-layer logits (its offsets included) before paste-back, and the
         goal likelihood; tensors as patch_decode. Needs a context decoder."""
         out, gl = self.patch_decode(layers, observed, goals, conditional)
+        goals = goals if conditional else torch.full_like(goals, -1)
+        if getattr(self.context, 'needs_distance', False):
+            nearest, dist = nearest_fill(layers.numpy(), observed.numpy(), return_distance=True)
+            return self.context(out, layers, observed, torch.from_numpy(nearest), gl, goals,
+                                torch.from_numpy(dist)), gl
         nearest = torch.from_numpy(nearest_fill(layers.numpy(), observed.numpy()))
-        return self.context(out, layers, observed, nearest, gl,
-                            goals if conditional else torch.full_like(goals, -1)), gl
+        return self.context(out, layers, observed, nearest, gl, goals), gl
 
     @torch.no_grad()
     def complete_windows(self, layers, observed, goals, conditional: bool = True):
@@ -169,6 +181,7 @@ class FastMap:
         if self.context_active:
             logits, gl = self.context_logits(layers, observed, goals, conditional)
             out = torch.sigmoid(logits)
+            gl = goal_output(self.context, out, gl, goals if conditional else torch.full_like(goals, -1))
         else:
             out, gl = self.patch_decode(layers, observed, goals, conditional)
         # paste-back: observed cells are the input
@@ -177,6 +190,20 @@ class FastMap:
         goal_layer = layers[torch.arange(B), g]
         gl = torch.where(observed, goal_layer * (goals >= 1).view(B, 1, 1), gl)
         return out.numpy(), gl.numpy()
+
+
+def goal_output(decoder, probs, likelihood, goals):
+    """The goal likelihood a decoder's `goal_output` asks for: the transformer's (as given), the
+    decoder's probability of each goal case's goal layer, or the mean of the two."""
+    mode = getattr(decoder, 'goal_output', 'transformer')
+    if mode == 'transformer':
+        return likelihood
+    rows = torch.nonzero(goals >= 1).flatten()
+    out = likelihood.clone()
+    if len(rows):
+        own = probs[rows, goals[rows]]
+        out[rows] = own if mode == 'decoder' else 0.5 * (own + likelihood[rows])
+    return out
 
 
 def merge_goals(probs: np.ndarray, likelihood: np.ndarray):

@@ -355,8 +355,10 @@ def _train(args):
     cfg = load_config(args.config)
     os.makedirs(args.run_dir, exist_ok=True)
     val_names = cfg['train']['val_floors']
-    train = list(load_floors(args.maps, exclude=val_names).values())
-    val = list(load_floors(args.maps, names=val_names).values())
+    residual = args.stage == 'context' and cfg.get('context_decoder', {}).get('kind') == 'residual'
+    if not residual:  # the residual decoder takes its floors and houses from params/splits.yaml
+        train = list(load_floors(args.maps, exclude=val_names).values())
+        val = list(load_floors(args.maps, names=val_names).values())
     t0 = time.time()
     tok_path = os.path.join(args.run_dir, 'tokenizer_state.pt')
     init = None
@@ -368,7 +370,13 @@ def _train(args):
             if init_cfg[part] != cfg[part]:
                 raise SystemExit(f'--init {args.init}: its {part} {init_cfg[part]} differs from '
                                  f'the config\'s {cfg[part]}')
-        fastmap, module = train_context(cfg, args.init, train, val, args.run_dir)
+        if residual:
+            from .decoder_train import train_residual  # floors and houses from params/splits.yaml
+            fastmap, module = train_residual(cfg, args.init, args.run_dir, _log, _steps, _save_state,
+                                             _load_state)
+            val_names = 'params/splits.yaml'
+        else:
+            fastmap, module = train_context(cfg, args.init, train, val, args.run_dir)
         out = args.output or os.path.join(args.run_dir, 'fastmap_context.safetensors')
         save_model(out, cfg, fastmap.tokenizer, fastmap.transformer,
                    {**fastmap.info, 'context_from': os.path.basename(args.init),

@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Fit the context decoder's per-layer logit offsets on objmask50 tuning cases of the held-out
-floors (seed 1 by default, not the seed-0 cases the README reports) and write a model file that
-carries them.
+"""Fit the context decoder's per-layer logit offsets on objmask50 tuning cases of the validation
+split of params/splits.yaml (Gibson Forkland_0 by default, seed 1; never the test floors the
+README reports) and write a model file that carries them. For a residual decoder (kind residual)
+it also picks, per layer, plain nearest fill outside that layer's goal cases where the decoder is
+worse (nearest_layers), and the goal likelihood with the best GL@1m (goal_output).
 
     .venv/bin/python scripts/calibrate_offsets.py runs/context/fastmap_context_step2800.safetensors \\
         --output fastmap_ros/models/fastmap_default.safetensors --cases 400
@@ -27,6 +29,7 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from fastmap_ros.baselines import nearest_fill, nearest_observed_fill  # noqa: E402
 from fastmap_ros.checkpoint import load_context_decoder, load_model, save_model  # noqa: E402
 from fastmap_ros.evaluate import (add_tuning_args, evaluate, model_predictor, tuning_cases,  # noqa: E402
                                   TUNING_COLUMNS, tuning_row)
@@ -40,18 +43,24 @@ LAMBDAS = np.linspace(0.0, 1.0, 201)
 
 class OffsetStats:
     """Masked intersections and unions per (goal case or not, grid offset, layer), and per case
-    the goal layer's hit, predicted cells and predicted cells within 1 m per grid offset."""
+    the goal layer's hit, predicted cells and predicted cells within 1 m per grid offset.
+    With `nearest` given to add(), one more entry after the grid on the non-goal side: plain
+    nearest fill for that layer (NEAREST, the decoder's `nearest_layers`)."""
 
     def __init__(self):
-        shape = (2, len(GRID), NUM_LAYERS)
+        shape = (2, len(GRID) + 1, NUM_LAYERS)
         self.inter, self.union = np.zeros(shape), np.zeros(shape)
         self.goals, self.hits, self.pred, self.close = [], [], [], []
+        self.with_nearest = True
 
-    def add(self, logits: np.ndarray, truth: np.ndarray, observed: np.ndarray, goal: int):
+    def add(self, logits: np.ndarray, truth: np.ndarray, observed: np.ndarray, goal: int,
+            nearest: np.ndarray = None):
         masked = ~observed
         is_goal = np.arange(NUM_LAYERS) == goal
-        for j, offset in enumerate(GRID):
-            p = (logits + offset) >= 0
+        self.with_nearest &= nearest is not None
+        preds = [(logits + offset) >= 0 for offset in GRID]
+        preds.append(nearest >= 0.5 if nearest is not None else np.zeros_like(truth))
+        for j, p in enumerate(preds):
             inter = (p & truth & masked).sum((1, 2))
             union = ((p | truth) & masked).sum((1, 2))
             for k, rows in ((0, ~is_goal), (1, is_goal)):
@@ -64,7 +73,8 @@ class OffsetStats:
         self.close.append((pred & near(truth[goal])).sum((1, 2)))
 
     def scores(self, other: np.ndarray, goal: np.ndarray):
-        """Grid indices per layer -> (mIoU_masked, sSR, goal precision within 1 m), in percent."""
+        """Grid indices per layer (other: len(GRID) for plain nearest fill) -> (mIoU_masked, sSR,
+        goal precision within 1 m), in percent."""
         layer = np.arange(NUM_LAYERS)
         inter = self.inter[0, other, layer] + self.inter[1, goal, layer]
         union = self.union[0, other, layer] + self.union[1, goal, layer]
@@ -82,13 +92,15 @@ class OffsetStats:
         hits = np.array(self.hits)
         live = max(1, int((self.union.sum((0, 1)) > 0).sum()))
         other, goal = np.zeros(NUM_LAYERS, int), np.zeros(NUM_LAYERS, int)
+        G = len(GRID)
+        n_other = G + 1 if self.with_nearest else G
         for c in range(NUM_LAYERS):
-            inter = self.inter[0, :, c][:, None] + self.inter[1, :, c][None]
-            union = self.union[0, :, c][:, None] + self.union[1, :, c][None]
+            inter = self.inter[0, :n_other, c][:, None] + self.inter[1, :G, c][None]
+            union = self.union[0, :n_other, c][:, None] + self.union[1, :G, c][None]
             iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
             score = iou / live + lam * hits[goals == c].sum(0)[None] / n
-            # ties: the offsets nearest zero
-            score -= 1e-9 * (np.abs(GRID)[:, None] + np.abs(GRID)[None])
+            # ties: the offsets nearest zero (and the model before plain nearest fill)
+            score -= 1e-9 * (np.abs(np.append(GRID, 10.0))[:n_other, None] + np.abs(GRID)[None])
             other[c], goal[c] = np.unravel_index(int(np.argmax(score)), score.shape)
         return other, goal
 
@@ -98,6 +110,10 @@ def main(argv=None):
     ap.add_argument('model', help='a model file with a context decoder')
     ap.add_argument('--output', required=True)
     ap.add_argument('--min-ssr', type=float, default=55.0)
+    ap.add_argument('--min-precision', type=float, default=None,
+                    help="goal precision within 1 m to keep (default: the patch decoder's on the same cases)")
+    ap.add_argument('--no-nearest', action='store_true',
+                    help='never replace a layer by plain nearest fill (nearest_layers)')
     add_tuning_args(ap)
     args = ap.parse_args(argv)
     model = FastMap(args.model, threads=args.threads)
@@ -111,11 +127,17 @@ def main(argv=None):
     model.use_context = True
     model.context.offsets.zero_()
     model.context.goal_offsets.zero_()
+    residual = hasattr(model.context, 'nearest_layers')
+    if residual:
+        model.context.nearest_layers[:] = False
+        model.context.goal_output = 'transformer'
     stats = OffsetStats()
     for c in cases:
         logits, _ = model.context_logits(torch.from_numpy(c.layers.astype(np.float32))[None],
                                          torch.from_numpy(c.observed)[None], torch.tensor([c.goal]))
-        stats.add(logits[0].numpy(), c.truth.astype(bool), c.observed, c.goal)
+        nearest = (nearest_fill(c.layers[None].astype(np.float32), c.observed[None])[0]
+                   if residual and not args.no_nearest else None)
+        stats.add(logits[0].numpy(), c.truth.astype(bool), c.observed, c.goal, nearest)
     zero = int(np.argmin(np.abs(GRID)))
     print('no offsets: mIoU_masked %.2f, sSR %.2f, goal precision %.2f'
           % stats.scores(np.full(NUM_LAYERS, zero), np.full(NUM_LAYERS, zero)))
@@ -123,19 +145,41 @@ def main(argv=None):
     for lam in LAMBDAS:
         other, goal = stats.best(lam)
         fits.append((lam, other, goal) + stats.scores(other, goal))
-    ok = [f for f in fits if f[4] >= args.min_ssr and f[5] >= ref['goal_precision_1m']]
+    min_prec = ref['goal_precision_1m'] if args.min_precision is None else args.min_precision
+    ok = [f for f in fits if f[4] >= args.min_ssr and f[5] >= min_prec]
     if not ok:
-        raise SystemExit(f'no offsets reach sSR {args.min_ssr} with goal precision >= {ref["goal_precision_1m"]:.2f}')
+        raise SystemExit(f'no offsets reach sSR {args.min_ssr} with goal precision >= {min_prec:.2f}')
     lam, other, goal, miou, ssr, prec = max(ok, key=lambda f: (f[3], -f[0]))
     print(f'pick: lam {lam:.3f}: mIoU_masked {miou:.2f}, sSR {ssr:.2f}, goal precision {prec:.2f}')
-    offsets, goal_offsets = GRID[other].tolist(), GRID[goal].tolist()
+    plain = other == len(GRID)
+    offsets, goal_offsets = np.where(plain, 0.0, GRID[np.minimum(other, len(GRID) - 1)]).tolist(), GRID[goal].tolist()
     print(f'offsets {offsets}\ngoal offsets {goal_offsets}')
     model.context.offsets[:] = torch.tensor(offsets)
     model.context.goal_offsets[:] = torch.tensor(goal_offsets)
-    print(tuning_row('context decoder, fitted offsets', evaluate(model_predictor(model, True), cases)))
+    extra = {}
+    if residual:
+        print(f'plain nearest fill outside goal cases on: {[n for n, p in zip(model.layer_names, plain) if p]}')
+        model.context.nearest_layers[:] = torch.from_numpy(plain)
+        scored = {}
+        for mode in model.context.GOAL_OUTPUTS:  # the goal likelihood with the best GL@1m
+            model.context.goal_output = mode
+            scored[mode] = evaluate(model_predictor(model, True), cases)
+            print(tuning_row(f'decoder, fitted offsets, goal likelihood: {mode}', scored[mode]))
+        mode = max(scored, key=lambda m: (scored[m]['GL@1m'], m == 'transformer'))
+        model.context.goal_output = mode
+        print(f'goal likelihood: {mode}')
+        near_row = evaluate(nearest_observed_fill, cases)
+        print(tuning_row('nearest-observed fill', near_row))
+        print('| masked IoU per layer | ' + ' | '.join(model.layer_names) + ' |')
+        for name, r in (('decoder', scored[mode]), ('nearest fill', near_row)):
+            cells = ('-' if v is None else f'{v:.1f}' for v in r['masked_iou_per_layer'])
+            print(f'| {name} | ' + ' | '.join(cells) + ' |')
+        extra = {'nearest_layers': plain.astype(float).tolist(), 'goal_output': mode}
+    else:
+        print(tuning_row('context decoder, fitted offsets', evaluate(model_predictor(model, True), cases)))
     cfg, tokenizer, transformer, info = load_model(args.model)
     fitted = {k: v for k, v in cfg['context_decoder'].items() if k != 'goal_bias'}
-    cfg['context_decoder'] = {**fitted, 'offsets': offsets, 'goal_offsets': goal_offsets}
+    cfg['context_decoder'] = {**fitted, 'offsets': offsets, 'goal_offsets': goal_offsets, **extra}
     info = {k: v for k, v in info.items() if k != 'goal_offset_fitted_on'}
     info['offsets_fitted_on'] = f'{len(cases)} objmask50 cases of {val}, seed {args.seed}'
     save_model(args.output, cfg, tokenizer, transformer, info, context=load_context_decoder(args.model, cfg))

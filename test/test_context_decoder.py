@@ -8,7 +8,8 @@ import torch
 
 from fastmap_ros.baselines import nearest_fill, nearest_observed_fill
 from fastmap_ros.checkpoint import load_context_decoder, load_model, read_metadata, save_model
-from fastmap_ros.context_decoder import ContextDecoder, masked_loss
+from fastmap_ros.context_decoder import ContextDecoder, masked_loss, ResidualDecoder
+from fastmap_ros.splits import load_splits, PARTS, split_keys
 from fastmap_ros.evaluate import token_ceiling
 from fastmap_ros.inference import FastMap
 from fastmap_ros.train import main as train_main
@@ -237,3 +238,148 @@ def test_offsets_move_their_layer_and_goal_offsets_the_goal_layer_of_cases_with_
 def test_offsets_need_one_value_per_layer():
     with pytest.raises(ValueError, match='16 values'):
         ContextDecoder(width=8, offsets=[0.0] * 15)
+
+
+# ---------------------------------------------------------------- the residual decoder (kind: residual)
+
+RESIDUAL = {**TINY, 'context_decoder': {'kind': 'residual', 'width': 8, 'deep': 8, 'blocks': 1}}
+
+
+def _residual(seed=0, **kw):
+    torch.manual_seed(seed)
+    return ResidualDecoder(width=8, deep=8, blocks=1, **kw)
+
+
+def _trained_residual(seed=0, **kw):
+    module = _residual(seed, **kw)
+    torch.nn.init.normal_(module.head.weight, std=0.5)  # as after training: delta is not zero
+    return module
+
+
+def test_untrained_residual_decoder_is_nearest_fill_plus_the_goal_layers_patch_decode():
+    decoded, layers, observed, nearest, likelihood, goals = _inputs()  # goals: 3 and none
+    nearest = (nearest > 0.5).float()
+    decoded = (decoded > 0.7).float()
+    dist = torch.rand(2, 64, 64) * 30
+    logits = _residual()(decoded, layers, observed, nearest, likelihood, goals, dist)
+    expected = nearest > 0.5
+    expected[0, 3] |= decoded[0, 3] > 0.5
+    assert logits.shape == decoded.shape and torch.equal(logits >= 0, expected)
+
+
+def test_residual_decoder_reads_distance_goal_and_nearest_fill():
+    module = _trained_residual(1)
+    decoded, layers, observed, nearest, likelihood, goals = _inputs()
+    dist = torch.rand(2, 64, 64) * 30
+    a = module(decoded, layers, observed, nearest, likelihood, goals, dist)
+    assert not torch.allclose(a, module(decoded, layers, observed, nearest, likelihood, goals, dist * 0))
+    b = module(decoded, layers, observed, nearest, likelihood, torch.tensor([5, -1]), dist)
+    assert not torch.allclose(a[0], b[0]) and torch.allclose(a[1], b[1])
+    other = nearest.clone()
+    other[0, 2, :8, :8] = 1 - other[0, 2, :8, :8]
+    c = module(decoded, layers, observed, other, likelihood, goals, dist)
+    assert not torch.allclose(a[0], c[0]) and torch.allclose(a[1], c[1])
+
+
+def test_residual_offsets_and_nearest_layers():
+    decoded, layers, observed, nearest, likelihood, goals = _inputs()  # goals 3 and none
+    dist = torch.rand(2, 64, 64) * 30
+    module = _trained_residual(2)
+    base = module(decoded, layers, observed, nearest, likelihood, goals, dist)
+    module.offsets[5] = -2.0
+    module.offsets[3] = 0.5
+    module.goal_offsets[3] = 1.5
+    diff = module(decoded, layers, observed, nearest, likelihood, goals, dist) - base
+    expect = torch.zeros_like(diff)
+    expect[:, 5] = -2.0
+    expect[0, 3], expect[1, 3] = 1.5, 0.5
+    assert torch.allclose(diff, expect, atol=1e-5)
+    module.nearest_layers[3] = True  # plain nearest fill on layer 3, except where 3 is the goal
+    out = module(decoded, layers, observed, nearest, likelihood, goals, dist)
+    assert torch.allclose(out[1, 3], 3.0 * (2 * nearest[1, 3] - 1))
+    assert torch.allclose(out[0, 3], base[0, 3] + 1.5, atol=1e-5)
+    with pytest.raises(ValueError, match='16 values'):
+        ResidualDecoder(width=8, nearest_layers=[1.0] * 3)
+
+
+def test_residual_decoder_model_file_and_fastmap(tmp_path):
+    plain = make_tiny_model(tmp_path / 'plain.safetensors')
+    _, tok, tr, _ = load_model(plain)
+    module = _trained_residual(3)
+    path = str(tmp_path / 'residual.safetensors')
+    fitted = {**RESIDUAL, 'context_decoder': {**RESIDUAL['context_decoder'], 'offsets': [0.5] * 16,
+                                              'nearest_layers': [0.0] * 15 + [1.0], 'goal_output': 'decoder'}}
+    save_model(path, fitted, tok, tr, context=module)
+    loaded = load_context_decoder(path, load_model(path)[0])
+    assert isinstance(loaded, ResidualDecoder) and loaded.goal_output == 'decoder'
+    assert loaded.offsets.tolist() == [0.5] * 16 and loaded.nearest_layers.tolist() == [False] * 15 + [True]
+    for a, b in zip(module.state_dict().values(), loaded.state_dict().values()):
+        assert torch.equal(a, b)
+    rng = np.random.default_rng(0)
+    layers = (rng.random((2, 16, 224, 224)) > 0.9).astype(np.float32)
+    observed = np.zeros((2, 224, 224), bool)
+    observed[:, :112] = True
+    layers *= observed[:, None]
+    fm = FastMap(path)
+    probs, gl = fm.complete_windows(layers, observed, [3, 5])
+    assert np.array_equal(probs[:, :, observed[0]], layers[:, :, observed[0]])
+    masked = ~observed[0]
+    # goal_output 'decoder': the goal likelihood is the decoder's goal layer on masked cells
+    assert np.allclose(gl[0][masked], probs[0, 3][masked]) and np.allclose(gl[1][masked], probs[1, 5][masked])
+    fm.context.goal_output = 'transformer'
+    assert np.array_equal(fm.complete_windows(layers, observed, [3, 5])[1],
+                          FastMap(path, use_context=False).complete_windows(layers, observed, [3, 5])[1])
+    probs_t, _ = token_ceiling(fm, context=True)(layers[0], observed[0], 4, layers[0])
+    assert np.array_equal(probs_t[:, observed[0]], layers[0][:, observed[0]])
+
+
+def test_nearest_fill_distance():
+    observed = np.zeros((1, 16, 16), bool)
+    observed[0, :, :4] = True
+    layers = np.zeros((1, 16, 16, 16), np.float32)
+    _, dist = nearest_fill(layers, observed, return_distance=True)
+    assert dist[0, 0, 3] == 0 and dist[0, 0, 4] == 1 and dist[0, 5, 15] == 12
+
+
+def test_splits_are_disjoint_and_deterministic(tmp_path):
+    np.savez(tmp_path / 'p.npz', **{f'h_{i:03d}': np.zeros((16, 8, 8), bool) for i in range(30)})
+    np.savez(tmp_path / 'g.npz', **{f'f_{i}': np.zeros((16, 8, 8), bool) for i in range(6)})
+    splits = {'procthor': {'maps': str(tmp_path / 'p.npz'), 'seed': 3, 'val': 4, 'test': 5},
+              'gibson': {'maps': str(tmp_path / 'g.npz'), 'val': ['f_1'], 'test': ['f_2', 'f_4']}}
+    parts = {p: split_keys('procthor', p, splits) for p in PARTS}
+    assert [len(parts[p]) for p in PARTS] == [21, 4, 5]
+    assert len(set().union(*parts.values())) == 30
+    assert parts == {p: split_keys('procthor', p, splits) for p in PARTS}
+    assert split_keys('gibson', 'train', splits) == ['f_0', 'f_3', 'f_5']
+    assert split_keys('gibson', 'test', splits) == ['f_2', 'f_4']
+    # the shipped split: Forkland_0 tunes, Merom_0 and Onaga_0 report
+    shipped = load_splits()
+    assert shipped['gibson']['val'] == ['Forkland_0'] and shipped['gibson']['test'] == ['Merom_0', 'Onaga_0']
+
+
+def test_train_residual_stage_writes_snapshots_and_resumes(tmp_path):
+    _write_floors(tmp_path)
+    names = [f'house_{i}' for i in range(4)]
+    np.savez(tmp_path / 'pro.npz', **{f'p_{i}': np.load(tmp_path / 'maps.npz')[names[i % 4]] for i in range(6)})
+    (tmp_path / 'splits.yaml').write_text(
+        f'gibson: {{maps: {tmp_path / "maps.npz"}, val: [house_3], test: [house_2]}}\n'
+        f'procthor: {{maps: {tmp_path / "pro.npz"}, seed: 0, val: 2, test: 2}}\n')
+    start = make_tiny_model(tmp_path / 'start.safetensors')
+    (tmp_path / 'res.yaml').write_text(
+        'name: tiny-test\ntokenizer: {num_bits: 9, enc_width: 16, dec_width: 16}\n'
+        'transformer: {dim: 32, depth: 1, heads: 2}\n'
+        'context_decoder: {kind: residual, width: 8, deep: 8, blocks: 1}\n'
+        'train:\n  context: {steps: 4, batch: 2, lr: 0.001, checkpoint_every: 2, val_cases: 2,\n'
+        '    p_object_mask: 0.75, p_unconditional: 0.15, pool: {gibson: 6, procthor: 4},\n'
+        f'    procthor_share: 0.5, splits: {tmp_path / "splits.yaml"}}}\n')
+    args = ['--config', str(tmp_path / 'res.yaml'), '--run-dir', str(tmp_path / 'run'), '--stage', 'context',
+            '--init', start, '--maps', str(tmp_path / 'maps.npz'), '--threads', '1']
+    train_main(args)
+    log = [json.loads(line) for line in open(tmp_path / 'run' / 'train_log.jsonl')]
+    assert [r['step'] for r in log] == [2, 4] and 'mIoU_masked' in log[0]['val_procthor']
+    cfg = load_model(str(tmp_path / 'run' / 'fastmap_context.safetensors'))[0]
+    trained = load_context_decoder(str(tmp_path / 'run' / 'fastmap_context.safetensors'), cfg)
+    assert isinstance(trained, ResidualDecoder)
+    assert (tmp_path / 'run' / 'fastmap_context_step2.safetensors').exists()
+    train_main(args)  # resumes at step 4: nothing more is trained or logged
+    assert len(open(tmp_path / 'run' / 'train_log.jsonl').readlines()) == 2

@@ -1,0 +1,213 @@
+"""`train --stage context` for a `context_decoder: {kind: residual}` config: the ResidualDecoder on
+the frozen tokenizer and transformer of the --init model file.
+
+Training windows come from pools made once per run (RUN_DIR/pool_<dataset>.npz): random windows
+of the Gibson training floors and the ProcTHOR training houses (params/splits.yaml), masked as in
+transformer training and completed by the frozen model (its completed token grid and goal
+likelihood are stored, the patch decode is a table lookup). Each step draws windows from the pools,
+a share `procthor_share` from ProcTHOR, turns each by one of the 8 symmetries of the square, and
+computes nearest fill and distance on the turned window. Validation on fixed objmask50 cases of the
+validation split of both datasets (seed 1), the patch decode of each computed once. A model file
+per checkpoint (RUN_DIR/fastmap_context_step<N>.safetensors), to pick one on validation."""
+import json
+import os
+import time
+
+import numpy as np
+import torch
+
+from .baselines import nearest_fill
+from .checkpoint import save_model
+from .context_decoder import build_context_decoder, masked_loss
+from .data import objmask50_cases, patch_mask_to_cells, patch_presence, training_windows
+from .layers import GRID, NUM_LAYERS, PATCH
+from .masking import draw_goal, make_mask
+from .metrics import ObjMaskMetrics
+from .splits import load_splits, split_floors
+from .tokenizer import patches_to_map
+
+POOL_FIELDS = ('truth', 'patch_mask', 'goals', 'tokens', 'likelihood')
+
+
+def make_pool(fastmap, floors: list, count: int, seed: int, p_object, p_uncond, ratios, path, batch=16):
+    """`count` masked training windows completed by the frozen model, saved at `path` (npz) and
+    reused when it exists: truth (packed bits), patch_mask (N, 196), goals, tokens (N, 196) and the
+    goal likelihood (float16)."""
+    if os.path.exists(path):
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
+    rng = np.random.default_rng(seed)
+    out = {k: [] for k in POOL_FIELDS}
+    wins, masks, goals = [], [], []
+
+    def flush():
+        truth = torch.from_numpy(np.stack(wins)).float()
+        obs = torch.from_numpy(np.stack([patch_mask_to_cells(~m) for m in masks]))
+        g = torch.tensor(goals, dtype=torch.int64)
+        _, gl, tokens = fastmap.patch_decode(truth * obs.unsqueeze(1), obs, g, return_tokens=True)
+        out['truth'].append(np.packbits(np.stack(wins), axis=-1))
+        out['patch_mask'].append(np.stack(masks))
+        out['goals'].append(np.array(goals, np.int16))
+        out['tokens'].append(tokens.numpy().astype(np.int16))
+        out['likelihood'].append(gl.numpy().astype(np.float16))
+        wins.clear(), masks.clear(), goals.clear()
+
+    t0 = time.time()
+    for win in training_windows(floors, rng, count):
+        goal, mask_goal = draw_goal(win.reshape(NUM_LAYERS, -1).sum(1), rng, p_object, p_uncond)
+        masks.append(make_mask(patch_presence(win), rng.uniform(*ratios), mask_goal, rng))
+        wins.append(win)
+        goals.append(goal)
+        if len(wins) == batch:
+            flush()
+    if wins:
+        flush()
+    pool = {k: np.concatenate(v) for k, v in out.items()}
+    np.savez(path + '.tmp.npz', **pool)
+    os.replace(path + '.tmp.npz', path)
+    print(f'pool {path}: {count} windows in {time.time() - t0:.0f} s', flush=True)
+    return pool
+
+
+def _turn(x: np.ndarray, k: int, flip: bool) -> np.ndarray:
+    """One of the 8 symmetries of the square on the last two axes (numpy views, then a copy)."""
+    x = np.rot90(x, k, (-2, -1))
+    return np.ascontiguousarray(x[..., ::-1] if flip else x)
+
+
+class TurnedTables:
+    """The patch table under each of the 8 symmetries: a turned window's patch decode is the
+    turned token grid looked up in the turned table, without turning full-resolution maps."""
+
+    def __init__(self, table: torch.Tensor):
+        t = table.view(-1, NUM_LAYERS, PATCH, PATCH).numpy()
+        self.tables = {(k, f): torch.from_numpy(_turn(t, k, f)).reshape(len(t), -1)
+                       for k in range(4) for f in (False, True)}
+
+    def decode(self, tokens: np.ndarray, k: int, flip: bool) -> torch.Tensor:
+        """tokens (196,) of the unturned window -> (C, H, W) patch decode of the turned window."""
+        grid = _turn(tokens.reshape(GRID, GRID), k, flip).reshape(-1).astype(np.int64)
+        return patches_to_map(self.tables[(k, flip)][torch.from_numpy(grid)].view(
+            1, GRID, GRID, NUM_LAYERS, PATCH, PATCH))[0]
+
+
+def pool_batch(tables: TurnedTables, pool, idx, rng):
+    """Decoder inputs for pool windows idx, each turned by a random symmetry of the square.
+    -> (inputs tuple as the decoder takes them, truth (B, C, H, W), masked (B, H, W))."""
+    truth, obs, decoded, gl = [], [], [], []
+    for i in idx:
+        k, flip = int(rng.integers(4)), bool(rng.integers(2))
+        truth.append(_turn(np.unpackbits(pool['truth'][i], axis=-1), k, flip))
+        obs.append(patch_mask_to_cells(~_turn(pool['patch_mask'][i].reshape(GRID, GRID), k, flip).reshape(-1)))
+        decoded.append(tables.decode(pool['tokens'][i], k, flip))
+        gl.append(_turn(pool['likelihood'][i], k, flip))
+    truth = np.stack(truth).astype(np.float32)
+    obs = np.stack(obs)
+    layers = truth * obs[:, None]
+    nearest, dist = nearest_fill(layers, obs, return_distance=True)
+    goals = torch.from_numpy(pool['goals'][idx].astype(np.int64))
+    obs_t = torch.from_numpy(obs)
+    inputs = (torch.stack(decoded), torch.from_numpy(layers), obs_t, torch.from_numpy(nearest),
+              torch.from_numpy(np.stack(gl).astype(np.float32)), goals, torch.from_numpy(dist))
+    return inputs, torch.from_numpy(truth), ~obs_t
+
+
+class ValCases:
+    """Fixed objmask50 cases with their patch decode computed once; scores a decoder on them."""
+
+    def __init__(self, fastmap, floors: dict, count: int, seed: int = 1):
+        self.cases = objmask50_cases(floors, count, seed)
+        self.inputs = []
+        for c in self.cases:
+            layers = torch.from_numpy(c.layers.astype(np.float32))[None]
+            obs = torch.from_numpy(c.observed)[None]
+            goals = torch.tensor([c.goal])
+            decoded, gl = fastmap.patch_decode(layers, obs, goals)
+            nearest, dist = nearest_fill(layers.numpy(), obs.numpy(), return_distance=True)
+            self.inputs.append((decoded.half(), layers, obs, torch.from_numpy(nearest), gl, goals,
+                                torch.from_numpy(dist)))
+
+    @torch.no_grad()
+    def score(self, module=None) -> dict:
+        """objmask50 metrics; module None: nearest fill (its goal likelihood: the goal layer)."""
+        from .inference import goal_output
+        metrics = ObjMaskMetrics()
+        for c, (decoded, layers, obs, nearest, gl, goals, dist) in zip(self.cases, self.inputs):
+            if module is None:
+                probs, like = nearest, nearest[:, c.goal]
+            else:
+                probs = torch.sigmoid(module(decoded.float(), layers, obs, nearest, gl, goals, dist))
+                like = goal_output(module, probs, gl, goals)
+            probs = torch.where(obs.unsqueeze(1), layers, probs)[0].numpy()
+            like = torch.where(obs, layers[:, c.goal], like)[0].numpy()
+            metrics.add(c.truth, c.observed, c.goal, probs, like)
+        out = metrics.summary()
+        out.pop('masked_iou_per_layer')
+        return out
+
+
+def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_state):
+    """Train (resumably) and return (fastmap, module). log/steps_fn/save_state/load_state: train.py's
+    helpers (_log, _steps, _save_state, _load_state)."""
+    from .inference import FastMap
+    cc = cfg['train']['context']
+    torch.manual_seed(cfg['train']['seed'])
+    fastmap = FastMap(init_path, use_context=False)
+    fastmap.context = None
+    module = build_context_decoder(cfg['context_decoder'])
+    opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
+    ckpt = os.path.join(run_dir, 'context_state.pt')
+    step, _ = load_state(ckpt, {'model': module}, opt)
+    ratios = tuple(cc.get('mask_ratios', (0.2, 0.75)))
+    sizes = cc.get('pool', {'gibson': 6000, 'procthor': 4000})
+    share = float(cc.get('procthor_share', 0.0))
+    splits = load_splits(cc['splits']) if cc.get('splits') else None  # default: params/splits.yaml
+    pools = {}
+    for i, name in enumerate(('gibson', 'procthor')):
+        if sizes.get(name, 0) and (name == 'gibson' or share > 0):
+            floors = list(split_floors(name, 'train', splits).values())
+            pools[name] = make_pool(fastmap, floors, int(sizes[name]), cfg['train']['seed'] + 3000 + i,
+                                    cc['p_object_mask'], cc['p_unconditional'], ratios,
+                                    os.path.join(run_dir, f'pool_{name}.npz'))
+    val = {name: ValCases(fastmap, split_floors(name, 'val', splits), cc['val_cases'], seed=1)
+           for name in ('gibson', 'procthor')}
+    refs = {name: v.score() for name, v in val.items()}
+    print('nearest fill on validation:', json.dumps({n: round(r['mIoU_masked'], 2) for n, r in refs.items()}))
+    tables = TurnedTables(fastmap.table)
+    rng = np.random.default_rng(cfg['train']['seed'] + 2000 + step)
+    total = cc['steps']
+    module.train()
+    for step, bar in steps_fn(opt, step, total, cc['lr'], 'context[residual]'):
+        n_pro = int(rng.binomial(cc['batch'], share)) if 'procthor' in pools else 0
+        parts = []
+        for name, n in (('gibson', cc['batch'] - n_pro), ('procthor', n_pro)):
+            if n:
+                parts.append(pool_batch(tables, pools[name], rng.integers(0, len(pools[name]['goals']), n), rng))
+        inputs = tuple(torch.cat([p[0][j] for p in parts]) for j in range(7))
+        truth, masked = torch.cat([p[1] for p in parts]), torch.cat([p[2] for p in parts])
+        loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[5])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
+        opt.step()
+        bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
+                        goal=f'{goal_iou.item():.3f}')
+        if step % cc['checkpoint_every'] == 0 or step == total:
+            module.eval()
+            record = {'stage': 'context_residual', 'step': step, 'loss': loss.item(), 'time': time.time()}
+            for name, v in val.items():
+                r = v.score(module)
+                record[f'val_{name}'] = r
+                record[f'val_{name}_ratio'] = r['mIoU_masked'] / refs[name]['mIoU_masked']
+            print(json.dumps({k: (round(v, 3) if isinstance(v, float) else
+                                  {m: round(v[m], 2) for m in ('mIoU_masked', 'sSR', 'goal_precision_1m', 'GL@1m')}
+                                  if isinstance(v, dict) else v) for k, v in record.items()}), flush=True)
+            log(run_dir, record)
+            save_state(ckpt, step, {'model': module}, opt)
+            save_model(os.path.join(run_dir, f'fastmap_context_step{step}.safetensors'), cfg,
+                       fastmap.tokenizer, fastmap.transformer,
+                       {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
+                       context=module)
+            module.train()
+    module.eval()
+    return fastmap, module
