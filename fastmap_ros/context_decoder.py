@@ -137,18 +137,22 @@ class ResidualDecoder(nn.Module):
     fill outside goal cases of that layer, where the model measured worse than nearest fill.
     goal_output: 'transformer' (the goal likelihood is the transformer's, as the patch decoder
     gives it), 'decoder' (the decoder's probability of the goal layer on masked cells) or 'mean'
-    (the mean of the two)."""
+    (the mean of the two). goal_source: where the goal layer of a goal case comes from: 'decoder'
+    (the logits above) or 'likelihood' (the logit of the transformer's goal likelihood plus that
+    layer's goal offset, a per-layer threshold on it: measured to find more goals at the same
+    precision than the decoder trained for IoU)."""
 
     needs_distance = True
     GOAL_OUTPUTS = ('transformer', 'decoder', 'mean')
+    GOAL_SOURCES = ('decoder', 'likelihood')
 
     def __init__(self, width: int = 32, deep: int = 64, blocks: int = 2, layers: int = NUM_LAYERS,
                  offsets=None, goal_offsets=None, nearest_layers=None, goal_output: str = 'transformer',
-                 kind: str = 'residual'):
+                 goal_source: str = 'decoder', kind: str = 'residual'):
         super().__init__()
-        if goal_output not in self.GOAL_OUTPUTS:
-            raise ValueError(f'goal_output must be one of {self.GOAL_OUTPUTS}')
-        self.layers, self.goal_output = layers, goal_output
+        if goal_output not in self.GOAL_OUTPUTS or goal_source not in self.GOAL_SOURCES:
+            raise ValueError(f'goal_output must be one of {self.GOAL_OUTPUTS}, goal_source one of {self.GOAL_SOURCES}')
+        self.layers, self.goal_output, self.goal_source = layers, goal_output, goal_source
 
         def vec(v, default):
             t = torch.full((layers,), float(default)) if v is None else torch.tensor(v, dtype=torch.float32)
@@ -191,7 +195,11 @@ class ResidualDecoder(nn.Module):
         if self.nearest_layers.any():
             plain = 3.0 * (2 * nearest - 1)
             out = torch.where(self.nearest_layers.view(1, C, 1, 1), plain, out)
-        if len(rows):
+        if len(rows) and self.goal_source == 'likelihood':
+            g = goals[rows]
+            like = likelihood[rows].clamp(1e-4, 1 - 1e-4)
+            out = out.index_put((rows, g), torch.log(like / (1 - like)) + self.goal_offsets[g].view(-1, 1, 1))
+        elif len(rows):
             g = goals[rows]
             goal_logit = (delta[rows, g] + self.near_w[g].view(-1, 1, 1) * nearest[rows, g]
                           + (self.bias + self.goal_offsets)[g].view(-1, 1, 1)

@@ -91,8 +91,10 @@ class TurnedTables:
             1, GRID, GRID, NUM_LAYERS, PATCH, PATCH))[0]
 
 
-def pool_batch(tables: TurnedTables, pool, idx, rng):
-    """Decoder inputs for pool windows idx, each turned by a random symmetry of the square.
+def pool_batch(tables: TurnedTables, pool, idx, rng, crop: int = None):
+    """Decoder inputs for pool windows idx, each turned by a random symmetry of the square, and
+    with `crop` cut to a random crop x crop part on the patch grid (nearest fill and distance are
+    computed on the whole window first, as at inference; the decoder is convolutional).
     -> (inputs tuple as the decoder takes them, truth (B, C, H, W), masked (B, H, W))."""
     truth, obs, decoded, gl = [], [], [], []
     for i in idx:
@@ -107,9 +109,18 @@ def pool_batch(tables: TurnedTables, pool, idx, rng):
     nearest, dist = nearest_fill(layers, obs, return_distance=True)
     goals = torch.from_numpy(pool['goals'][idx].astype(np.int64))
     obs_t = torch.from_numpy(obs)
-    inputs = (torch.stack(decoded), torch.from_numpy(layers), obs_t, torch.from_numpy(nearest),
-              torch.from_numpy(np.stack(gl).astype(np.float32)), goals, torch.from_numpy(dist))
-    return inputs, torch.from_numpy(truth), ~obs_t
+    inputs = [torch.stack(decoded), torch.from_numpy(layers), obs_t, torch.from_numpy(nearest),
+              torch.from_numpy(np.stack(gl).astype(np.float32)), goals, torch.from_numpy(dist)]
+    truth = torch.from_numpy(truth)
+    if crop:
+        cells = truth.shape[-1]
+        starts = rng.integers(0, (cells - crop) // PATCH + 1, (len(idx), 2)) * PATCH
+
+        def cut(x):
+            return torch.stack([x[b, ..., y:y + crop, z:z + crop] for b, (y, z) in enumerate(starts)])
+        inputs = [x if j == 5 else cut(x) for j, x in enumerate(inputs)]
+        truth = cut(truth)
+    return tuple(inputs), truth, ~inputs[2]
 
 
 class ValCases:
@@ -153,8 +164,12 @@ def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_stat
     cc = cfg['train']['context']
     torch.manual_seed(cfg['train']['seed'])
     fastmap = FastMap(init_path, use_context=False)
-    fastmap.context = None
     module = build_context_decoder(cfg['context_decoder'])
+    if cc.get('from_init'):  # fine-tuning: start from the init file's decoder (not its offsets)
+        if fastmap.context is None or type(fastmap.context) is not type(module):
+            raise SystemExit(f'train.context.from_init: {init_path} has no decoder of this kind')
+        module.load_state_dict(fastmap.context.state_dict())
+    fastmap.context = None
     opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
     ckpt = os.path.join(run_dir, 'context_state.pt')
     step, _ = load_state(ckpt, {'model': module}, opt)
@@ -182,7 +197,8 @@ def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_stat
         parts = []
         for name, n in (('gibson', cc['batch'] - n_pro), ('procthor', n_pro)):
             if n:
-                parts.append(pool_batch(tables, pools[name], rng.integers(0, len(pools[name]['goals']), n), rng))
+                parts.append(pool_batch(tables, pools[name], rng.integers(0, len(pools[name]['goals']), n), rng,
+                                        cc.get('crop')))
         inputs = tuple(torch.cat([p[0][j] for p in parts]) for j in range(7))
         truth, masked = torch.cat([p[1] for p in parts]), torch.cat([p[2] for p in parts])
         loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[5])

@@ -11,10 +11,11 @@ context_decoder:
   blocks: 2
 train:
   context:
-    steps: 5000
-    batch: 8
+    steps: 1500       # run: 1000 steps under a 3500-step schedule, resumed from step 1000 under this one
+    batch: 12
+    crop: 128          # cells: random 128 x 128 crops on the patch grid of the 224 x 224 windows
     lr: 0.001
-    checkpoint_every: 500
+    checkpoint_every: 250
     val_cases: 150
     p_object_mask: 0.75
     p_unconditional: 0.15

@@ -37,7 +37,7 @@ from fastmap_ros.inference import FastMap  # noqa: E402
 from fastmap_ros.layers import NUM_LAYERS  # noqa: E402
 from fastmap_ros.metrics import near  # noqa: E402
 
-GRID = np.arange(-6.0, 8.01, 1.0)
+GRID = np.arange(-6.0, 8.01, 0.5)
 LAMBDAS = np.linspace(0.0, 1.0, 201)
 
 
@@ -99,6 +99,8 @@ class OffsetStats:
             union = self.union[0, :n_other, c][:, None] + self.union[1, :G, c][None]
             iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
             score = iou / live + lam * hits[goals == c].sum(0)[None] / n
+            if not inter.any():  # a layer the tuning cases never hit: the fewest predicted cells
+                score = score - union / max(1.0, union.max())
             # ties: the offsets nearest zero (and the model before plain nearest fill)
             score -= 1e-9 * (np.abs(np.append(GRID, 10.0))[:n_other, None] + np.abs(GRID)[None])
             other[c], goal[c] = np.unravel_index(int(np.argmax(score)), score.shape)
@@ -131,26 +133,45 @@ def main(argv=None):
     if residual:
         model.context.nearest_layers[:] = False
         model.context.goal_output = 'transformer'
-    stats = OffsetStats()
+    # goal sources to compare (a residual decoder: its own goal layer, or the transformer's likelihood)
+    sources = ('decoder', 'likelihood') if residual else ('decoder',)
+    if residual:
+        model.context.goal_source = 'decoder'
+    stats = {src: OffsetStats() for src in sources}
     for c in cases:
-        logits, _ = model.context_logits(torch.from_numpy(c.layers.astype(np.float32))[None],
-                                         torch.from_numpy(c.observed)[None], torch.tensor([c.goal]))
+        logits, like = model.context_logits(torch.from_numpy(c.layers.astype(np.float32))[None],
+                                            torch.from_numpy(c.observed)[None], torch.tensor([c.goal]))
         nearest = (nearest_fill(c.layers[None].astype(np.float32), c.observed[None])[0]
                    if residual and not args.no_nearest else None)
-        stats.add(logits[0].numpy(), c.truth.astype(bool), c.observed, c.goal, nearest)
+        logits = logits[0].numpy()
+        for src in sources:
+            x = logits
+            if src == 'likelihood':
+                p = like[0].numpy().clip(1e-4, 1 - 1e-4)
+                x = logits.copy()
+                x[c.goal] = np.log(p / (1 - p))
+            stats[src].add(x, c.truth.astype(bool), c.observed, c.goal, nearest)
     zero = int(np.argmin(np.abs(GRID)))
-    print('no offsets: mIoU_masked %.2f, sSR %.2f, goal precision %.2f'
-          % stats.scores(np.full(NUM_LAYERS, zero), np.full(NUM_LAYERS, zero)))
-    fits = []
-    for lam in LAMBDAS:
-        other, goal = stats.best(lam)
-        fits.append((lam, other, goal) + stats.scores(other, goal))
     min_prec = ref['goal_precision_1m'] if args.min_precision is None else args.min_precision
-    ok = [f for f in fits if f[4] >= args.min_ssr and f[5] >= min_prec]
+    ok = []
+    for src in sources:
+        print(f'goal source {src}, no offsets: mIoU_masked %.2f, sSR %.2f, goal precision %.2f'
+              % stats[src].scores(np.full(NUM_LAYERS, zero), np.full(NUM_LAYERS, zero)))
+        fits = []
+        for lam in LAMBDAS:
+            other, goal = stats[src].best(lam)
+            fits.append((lam, other, goal) + stats[src].scores(other, goal) + (src,))
+        feasible = [f for f in fits if f[4] >= args.min_ssr and f[5] >= min_prec]
+        if feasible:
+            best = max(feasible, key=lambda f: (f[3], -f[0]))
+            print(f'  best with sSR >= {args.min_ssr}, goal precision >= {min_prec:.1f}: lam {best[0]:.3f}: '
+                  f'mIoU_masked {best[3]:.2f}, sSR {best[4]:.2f}, goal precision {best[5]:.2f}')
+            ok.append(best)
     if not ok:
         raise SystemExit(f'no offsets reach sSR {args.min_ssr} with goal precision >= {min_prec:.2f}')
-    lam, other, goal, miou, ssr, prec = max(ok, key=lambda f: (f[3], -f[0]))
-    print(f'pick: lam {lam:.3f}: mIoU_masked {miou:.2f}, sSR {ssr:.2f}, goal precision {prec:.2f}')
+    lam, other, goal, miou, ssr, prec, source = max(ok, key=lambda f: (f[3], -f[0]))
+    print(f'pick: goal source {source}, lam {lam:.3f}: mIoU_masked {miou:.2f}, sSR {ssr:.2f}, '
+          f'goal precision {prec:.2f}')
     plain = other == len(GRID)
     offsets, goal_offsets = np.where(plain, 0.0, GRID[np.minimum(other, len(GRID) - 1)]).tolist(), GRID[goal].tolist()
     print(f'offsets {offsets}\ngoal offsets {goal_offsets}')
@@ -160,6 +181,7 @@ def main(argv=None):
     if residual:
         print(f'plain nearest fill outside goal cases on: {[n for n, p in zip(model.layer_names, plain) if p]}')
         model.context.nearest_layers[:] = torch.from_numpy(plain)
+        model.context.goal_source = source
         scored = {}
         for mode in model.context.GOAL_OUTPUTS:  # the goal likelihood with the best GL@1m
             model.context.goal_output = mode
@@ -174,7 +196,7 @@ def main(argv=None):
         for name, r in (('decoder', scored[mode]), ('nearest fill', near_row)):
             cells = ('-' if v is None else f'{v:.1f}' for v in r['masked_iou_per_layer'])
             print(f'| {name} | ' + ' | '.join(cells) + ' |')
-        extra = {'nearest_layers': plain.astype(float).tolist(), 'goal_output': mode}
+        extra = {'nearest_layers': plain.astype(float).tolist(), 'goal_output': mode, 'goal_source': source}
     else:
         print(tuning_row('context decoder, fitted offsets', evaluate(model_predictor(model, True), cases)))
     cfg, tokenizer, transformer, info = load_model(args.model)

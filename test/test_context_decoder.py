@@ -383,3 +383,16 @@ def test_train_residual_stage_writes_snapshots_and_resumes(tmp_path):
     assert (tmp_path / 'run' / 'fastmap_context_step2.safetensors').exists()
     train_main(args)  # resumes at step 4: nothing more is trained or logged
     assert len(open(tmp_path / 'run' / 'train_log.jsonl').readlines()) == 2
+
+
+def test_residual_goal_source_likelihood_thresholds_the_goal_likelihood():
+    decoded, layers, observed, nearest, likelihood, goals = _inputs()  # goals 3 and none
+    dist = torch.rand(2, 64, 64) * 30
+    module = _trained_residual(4, goal_source='likelihood')
+    module.goal_offsets[3] = 1.0
+    out = module(decoded, layers, observed, nearest, likelihood, goals, dist)
+    like = likelihood[0].clamp(1e-4, 1 - 1e-4)
+    assert torch.allclose(out[0, 3], torch.log(like / (1 - like)) + 1.0, atol=1e-4)
+    module.goal_source = 'decoder'
+    other = module(decoded, layers, observed, nearest, likelihood, goals, dist)
+    assert torch.allclose(out[1], other[1]) and torch.allclose(out[0, :3], other[0, :3])
