@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from . import onnx_backend
+from fastmap_ros.runtime import onnx_backend
 from fastmap_ros.runtime.onnx_backend import GRAPH_VERSION
 
 log = logging.getLogger('fastmap_ros')

@@ -15,8 +15,9 @@ Success: standing within 1 m of any cell of the goal category. Metrics as in Hab
 rate), SPL (success weighted by shortest-path length over the path taken), DTS (geodesic distance
 to the success region at the end, metres).
 
-Splits: gibson test = Merom_0, Onaga_0, val = Forkland_0 (floors the shipped model never trained on);
-procthor: sorted keys, a permutation with seed 0, the last 40 = test, the 40 before = val.
+Splits: params/splits.yaml (fastmap_ros/training/splits.py), the ones the decoder was trained, tuned
+and reported on: gibson test = Merom_0, Onaga_0, val = Forkland_0 (floors the shipped model never
+trained on); procthor's seeded val and test houses (never trained on).
 """
 import argparse
 import time
@@ -28,6 +29,7 @@ from scipy import ndimage
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
 from fastmap_ros.completion.goal_pose import geodesic, plan_goal, ScoreWeights, SQRT2
+from fastmap_ros.training.splits import split_floors
 from msg_adapters import GridInfo, layers_to_labels
 
 RES = 0.05
@@ -36,8 +38,6 @@ MIN_START_M, MAX_START_M = 2.0, 30.0
 GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
 MIN_GOAL_CELLS = 10
 POLICIES = ('fbe', 'fastmap', 'oracle')
-SPLITS = {('gibson', 'test'): ('Merom_0', 'Onaga_0'), ('gibson', 'val'): ('Forkland_0',)}
-PROCTHOR_SPLIT = 40
 DATA = '../shared/data/{dataset}/train_maps.npz'
 PATH_RGB = {'fbe': (30, 90, 255), 'fastmap': (230, 20, 20), 'oracle': (0, 160, 0)}
 NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
@@ -175,14 +175,8 @@ class Agent:
 
 def load_worlds(dataset: str, split: str, path: str = None) -> list:
     """[World] of a split: gibson test/val floors, or procthor's seeded split of sorted keys."""
-    z = np.load(path or DATA.format(dataset=dataset))
-    if dataset == 'gibson':
-        names = SPLITS[('gibson', split)]
-    else:
-        keys = sorted(k for k in z.files if not k.startswith('__'))
-        order = [keys[i] for i in np.random.default_rng(0).permutation(len(keys))]
-        names = order[-PROCTHOR_SPLIT:] if split == 'test' else order[-2 * PROCTHOR_SPLIT:-PROCTHOR_SPLIT]
-    return [World(n, z[n]) for n in names]
+    floors = split_floors(dataset, split, maps=path or DATA.format(dataset=dataset))
+    return [World(n, f) for n, f in floors.items()]
 
 
 def make_episodes(worlds, count: int, seed: int = 0) -> list:
