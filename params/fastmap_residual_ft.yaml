@@ -6,6 +6,6 @@ base: fastmap_residual.yaml
 train:
   context:
     from_init: true
-    steps: 3000
+    steps: 1000       # run: 500 steps under a 3000-step schedule, resumed from step 500 under this one
     lr: 0.0005
-    checkpoint_every: 500
+    checkpoint_every: 250

@@ -38,7 +38,7 @@ from fastmap_ros.layers import NUM_LAYERS  # noqa: E402
 from fastmap_ros.metrics import near  # noqa: E402
 
 GRID = np.arange(-6.0, 8.01, 0.5)
-LAMBDAS = np.linspace(0.0, 1.0, 201)
+LAMBDAS = np.linspace(0.0, 1.0, 2001)
 
 
 class OffsetStats:
@@ -99,8 +99,10 @@ class OffsetStats:
             union = self.union[0, :n_other, c][:, None] + self.union[1, :G, c][None]
             iou = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
             score = iou / live + lam * hits[goals == c].sum(0)[None] / n
-            if not inter.any():  # a layer the tuning cases never hit: the fewest predicted cells
+            if not inter.any():  # a layer the tuning cases never hit: no evidence for the decoder there
                 score = score - union / max(1.0, union.max())
+                if self.with_nearest:  # so plain nearest fill, the safe fallback
+                    score[G] += 1.0
             # ties: the offsets nearest zero (and the model before plain nearest fill)
             score -= 1e-9 * (np.abs(np.append(GRID, 10.0))[:n_other, None] + np.abs(GRID)[None])
             other[c], goal[c] = np.unravel_index(int(np.argmax(score)), score.shape)
