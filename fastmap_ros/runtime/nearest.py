@@ -18,7 +18,8 @@ def nearest_fill(layers: np.ndarray, observed: np.ndarray, return_distance: bool
         found = distance_transform_edt(~observed[b], return_distances=return_distance, return_indices=True)
         d, (iy, ix) = found if return_distance else (None, found)
         # one gather of flat indices (a take along the cells) is 3x faster than [:, iy, ix]
-        np.take(layers[b].reshape(C, H * W), (iy * W + ix).ravel(), axis=1, out=out[b].reshape(C, H * W))
+        src = np.asarray(layers[b], np.float32).reshape(C, H * W)
+        np.take(src, (iy * W + ix).ravel(), axis=1, out=out[b].reshape(C, H * W))
         if return_distance:
             dist[b] = d
     return (out, dist) if return_distance else out
