@@ -8,7 +8,6 @@ end; median and p90 over --repeats, after warm-up. Run it on an otherwise idle m
 import argparse
 import os
 import sys
-import time
 
 import numpy as np
 import torch
@@ -19,16 +18,11 @@ from fastmap_ros.training.baselines import nearest_fill  # noqa: E402
 from fastmap_ros.training.data import cases_to_arrays, objmask50_cases  # noqa: E402
 from fastmap_ros.runtime.inference import FastMap  # noqa: E402
 from fastmap_ros.training.splits import split_floors  # noqa: E402
+from fastmap_ros.tools.bench import _timed  # noqa: E402
 
 
 def timed(fn, repeats):
-    for _ in range(5):
-        fn()
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(1000 * (time.perf_counter() - t))
+    out = _timed(fn, repeats, warmup=5)
     return np.median(out), np.percentile(out, 90)
 
 

@@ -29,6 +29,48 @@ from fastmap_ros.model.tokenizer import patches_to_map
 POOL_FIELDS = ('truth', 'patch_mask', 'goals', 'tokens', 'likelihood')
 
 
+def decoder_step(module, opt, bar, losses):
+    """One optimizer step of a decoder on masked_loss's (total, bce, iou, goal) (gradients clipped
+    at 1.0), shown on the progress bar; -> the total loss."""
+    loss, bce, iou, goal_iou = losses
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
+    opt.step()
+    bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
+                    goal=f'{goal_iou.item():.3f}')
+    return loss
+
+
+def decoder_setup(cfg, init_path, run_dir, load_state):
+    """The frozen model of init_path (decoder off), the config's decoder (from the init file's with
+    train.context.from_init), its optimizer and resumed state. -> (fastmap, module, opt, checkpoint
+    path, step)."""
+    from fastmap_ros.runtime.inference import FastMap
+    cc = cfg['train']['context']
+    fastmap = FastMap(init_path, use_context=False)
+    module = build_context_decoder(cfg['context_decoder'])
+    if cc.get('from_init'):  # fine-tuning: start from the init file's decoder (not its offsets)
+        if fastmap.context is None:
+            raise SystemExit(f'train.context.from_init: {init_path} has no context decoder')
+        if type(fastmap.context) is not type(module):
+            raise SystemExit(f'train.context.from_init: {init_path} has a decoder of another kind')
+        module.load_state_dict(fastmap.context.state_dict())
+    fastmap.context = None
+    opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
+    ckpt = os.path.join(run_dir, 'context_state.pt')
+    step, _ = load_state(ckpt, {'model': module}, opt)
+    return fastmap, module, opt, ckpt, step
+
+
+def save_decoder_snapshot(run_dir, cfg, fastmap, module, init_path, step):
+    """RUN_DIR/fastmap_context_step<N>.safetensors: the frozen model with this decoder."""
+    save_model(os.path.join(run_dir, f'fastmap_context_step{step}.safetensors'), cfg,
+               fastmap.tokenizer, fastmap.transformer,
+               {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
+               context=module)
+
+
 def make_pool(fastmap, floors: list, count: int, seed: int, p_object, p_uncond, ratios, path, batch=16):
     """`count` masked training windows completed by the frozen model, saved at `path` (npz) and
     reused when it exists: truth (packed bits), patch_mask (N, 196), goals, tokens (N, 196) and the
@@ -160,19 +202,9 @@ class ValCases:
 def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_state):
     """Train (resumably) and return (fastmap, module). log/steps_fn/save_state/load_state: train.py's
     helpers (_log, _steps, _save_state, _load_state)."""
-    from fastmap_ros.runtime.inference import FastMap
     cc = cfg['train']['context']
     torch.manual_seed(cfg['train']['seed'])
-    fastmap = FastMap(init_path, use_context=False)
-    module = build_context_decoder(cfg['context_decoder'])
-    if cc.get('from_init'):  # fine-tuning: start from the init file's decoder (not its offsets)
-        if fastmap.context is None or type(fastmap.context) is not type(module):
-            raise SystemExit(f'train.context.from_init: {init_path} has no decoder of this kind')
-        module.load_state_dict(fastmap.context.state_dict())
-    fastmap.context = None
-    opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
-    ckpt = os.path.join(run_dir, 'context_state.pt')
-    step, _ = load_state(ckpt, {'model': module}, opt)
+    fastmap, module, opt, ckpt, step = decoder_setup(cfg, init_path, run_dir, load_state)
     ratios = tuple(cc.get('mask_ratios', (0.2, 0.75)))
     sizes = cc.get('pool', {'gibson': 6000, 'procthor': 4000})
     share = float(cc.get('procthor_share', 0.0))
@@ -201,13 +233,7 @@ def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_stat
                                         cc.get('crop')))
         inputs = tuple(torch.cat([p[0][j] for p in parts]) for j in range(7))
         truth, masked = torch.cat([p[1] for p in parts]), torch.cat([p[2] for p in parts])
-        loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[5])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
-        opt.step()
-        bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
-                        goal=f'{goal_iou.item():.3f}')
+        loss = decoder_step(module, opt, bar, masked_loss(module(*inputs), truth, masked, inputs[5]))
         if step % cc['checkpoint_every'] == 0 or step == total:
             module.eval()
             record = {'stage': 'context_residual', 'step': step, 'loss': loss.item(), 'time': time.time()}
@@ -220,10 +246,7 @@ def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_stat
                                   if isinstance(v, dict) else v) for k, v in record.items()}), flush=True)
             log(run_dir, record)
             save_state(ckpt, step, {'model': module}, opt)
-            save_model(os.path.join(run_dir, f'fastmap_context_step{step}.safetensors'), cfg,
-                       fastmap.tokenizer, fastmap.transformer,
-                       {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
-                       context=module)
+            save_decoder_snapshot(run_dir, cfg, fastmap, module, init_path, step)
             module.train()
     module.eval()
     return fastmap, module

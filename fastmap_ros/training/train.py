@@ -16,11 +16,12 @@ from tqdm import tqdm
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.model.checkpoint import build_tokenizer, build_transformer, load_model, save_model
 from fastmap_ros.model.config import load_config
-from fastmap_ros.model.context_decoder import ContextDecoder, masked_loss
+from fastmap_ros.model.context_decoder import masked_loss
 from fastmap_ros.training.data import (load_floors, objmask50_cases, patch_mask_to_cells, patch_presence,
                                        training_windows)
 from fastmap_ros.model.layers import LAYER_NAMES, NUM_LAYERS
 from fastmap_ros.training import distributed
+from fastmap_ros.training.decoder_train import decoder_setup, decoder_step, save_decoder_snapshot
 from fastmap_ros.training.distributed import Ranks
 from fastmap_ros.training.masking import draw_goal, make_mask, mask_ratio
 from fastmap_ros.model.tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
@@ -289,19 +290,9 @@ def validate_context(fastmap, module, cases):
 def train_context(cfg, init_path, train_floors, val_floors, run_dir):
     """The context decoder on the frozen tokenizer and transformer of the model file init_path;
     a model file per checkpoint (RUN_DIR/fastmap_context_step<N>.safetensors)."""
-    from fastmap_ros.runtime.inference import FastMap
     cc = cfg['train']['context']
     torch.manual_seed(cfg['train']['seed'])
-    fastmap = FastMap(init_path, use_context=False)
-    module = ContextDecoder(**cfg['context_decoder'])
-    if cc.get('from_init'):  # fine-tuning: start from the init file's context decoder (not its offsets)
-        if fastmap.context is None:
-            raise SystemExit(f'train.context.from_init: {init_path} has no context decoder')
-        module.load_state_dict(fastmap.context.state_dict())
-    fastmap.context = None
-    opt = torch.optim.AdamW(module.parameters(), lr=cc['lr'], weight_decay=1e-4)
-    ckpt = os.path.join(run_dir, 'context_state.pt')
-    step, _ = _load_state(ckpt, {'model': module}, opt)
+    fastmap, module, opt, ckpt, step = decoder_setup(cfg, init_path, run_dir, _load_state)
     rng = np.random.default_rng(cfg['train']['seed'] + 2000 + step)
     # tuning cases: the validation floors with seed 1 (the eval table uses seed 0)
     cases = objmask50_cases({i: f for i, f in enumerate(val_floors)}, cc['val_cases'], seed=1)
@@ -310,13 +301,7 @@ def train_context(cfg, init_path, train_floors, val_floors, run_dir):
     for step, bar in _steps(opt, step, total, cc['lr'], 'context'):
         inputs, truth, masked = context_batch(fastmap, train_floors, rng, cc['batch'],
                                               cc['p_object_mask'], cc['p_unconditional'])
-        loss, bce, iou, goal_iou = masked_loss(module(*inputs), truth, masked, inputs[-1])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(module.parameters(), 1.0)
-        opt.step()
-        bar.set_postfix(loss=f'{loss.item():.3f}', bce=f'{bce.item():.4f}', iou=f'{iou.item():.3f}',
-                        goal=f'{goal_iou.item():.3f}')
+        loss = decoder_step(module, opt, bar, masked_loss(module(*inputs), truth, masked, inputs[-1]))
         if step % cc['checkpoint_every'] == 0 or step == total:
             module.eval()
             val = validate_context(fastmap, module, cases)
@@ -326,10 +311,7 @@ def train_context(cfg, init_path, train_floors, val_floors, run_dir):
                            'time': time.time()})
             _save_state(ckpt, step, {'model': module}, opt)
             module.eval()
-            save_model(os.path.join(run_dir, f'fastmap_context_step{step}.safetensors'), cfg,
-                       fastmap.tokenizer, fastmap.transformer,
-                       {**fastmap.info, 'context_from': os.path.basename(init_path), 'context_step': step},
-                       context=module)
+            save_decoder_snapshot(run_dir, cfg, fastmap, module, init_path, step)
             module.train()
     module.eval()
     return fastmap, module
