@@ -64,7 +64,7 @@ def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
     def evaluate(*args):
         r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'eval', '--maps', str(tmp_path / 'maps.npz'),
                             '--floors', 'all', '--cases', '4', '--ablation-model', '', *args,
-                            '--threads', '1', '--json', str(tmp_path / 'rows.json')],
+                            '--threads', '1', '--backend', 'torch', '--json', str(tmp_path / 'rows.json')],
                            capture_output=True, text=True, timeout=600)
         assert r.returncode == 0, r.stderr
         import json

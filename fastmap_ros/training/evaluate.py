@@ -11,6 +11,8 @@ import time
 import numpy as np
 import torch
 
+from fastmap_ros import settings
+
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.baselines import nearest_observed_fill, observed_only
 from fastmap_ros.model.checkpoint import DEFAULT_MODEL, WEIGHTS_DIR
@@ -132,7 +134,7 @@ def main(argv=None):
     ap.add_argument('--vqvae-model', default=VQVAE_MODEL,
                     help='FastMap-VQVAE: a VQ-VAE tokenizer in place of the BitVAE (row skipped if missing)')
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
-    ap.add_argument('--threads', type=int, default=None)
+    settings.add_options(ap, ('threads', 'backend'))
     ap.add_argument('--json', default=None, help='also write the rows as JSON here')
     ap.add_argument('--quick', action='store_true',
                     help='only FastMap, its patch decoder and nearest fill (no ablation, VQ-VAE, ceiling rows)')
@@ -146,9 +148,14 @@ def main(argv=None):
     where = sorted(floors) if len(floors) <= 5 else f'{len(floors)} maps of {args.dataset} {args.split}'
     print(f'objmask50: {len(cases)} cases from {where} (seed {args.seed})')
     rows = {}
-    model = FastMap(args.model, threads=args.threads, decode=args.decode)
+    model = FastMap(args.model, threads=args.threads, decode=args.decode, backend=args.backend)
     rows['FastMap'] = evaluate(model_predictor(model, True), cases)
     rows['FastMap']['size'] = _size(model)
+    print(f'FastMap row: backend {model.backend} (the default path of the node and every tool)')
+    if model.backend != 'torch':  # the fast path side by side with the torch fp32 reference
+        reference = FastMap(args.model, threads=args.threads, decode=args.decode, backend='torch')
+        rows['FastMap, torch fp32 (reference of the row above)'] = evaluate(model_predictor(reference, True), cases)
+        rows['FastMap, torch fp32 (reference of the row above)']['size'] = _size(reference)
     if model.context is not None:
         model.use_context = False
         rows['FastMap, patch decoder only'] = evaluate(model_predictor(model, True), cases)
@@ -157,11 +164,11 @@ def main(argv=None):
     if args.quick:
         args.ablation_model = args.vqvae_model = None
     if args.ablation_model and os.path.exists(args.ablation_model):
-        ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode)
+        ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode, backend=args.backend)
         rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)
         rows['FastMap w/o ObMask']['size'] = _size(ablation)
     if args.vqvae_model and os.path.exists(args.vqvae_model):
-        vqvae = FastMap(args.vqvae_model, threads=args.threads, decode=args.decode)
+        vqvae = FastMap(args.vqvae_model, threads=args.threads, decode=args.decode, backend=args.backend)
         rows['FastMap-VQVAE'] = evaluate(model_predictor(vqvae, True), cases)
         rows['FastMap-VQVAE']['size'] = _size(vqvae)
     rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
