@@ -1,12 +1,12 @@
-"""Shared fixtures: ROS isolation for the session, one loaded model, the bundled bags."""
+"""Shared fixtures: ROS isolation for the test run, one loaded model, the bundled bags."""
 import importlib.util
 import os
 from pathlib import Path
 
 import pytest
 
-# Every ROS participant this session creates (in-process or child processes) stays on this
-# machine and in a domain of its own, so parallel sessions and other robots do not interfere.
+# Every ROS participant the test run creates (in-process or child processes) stays on this
+# machine and in a domain of its own, so parallel test runs and other robots do not interfere.
 os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
