@@ -166,12 +166,15 @@ class MapCompleter:
     def complete_labels(self, labels, info, goals=()) -> CompletionResult:
         """labels int8 (H, W) in the label convention, info the grid's GridInfo, goals layer indices."""
         t0 = time.perf_counter()
+        return self._complete(*self._label_inputs(labels, info, goals), t0)
+
+    def _label_inputs(self, labels, info, goals) -> tuple:
+        """A checked label grid as (layers float32, observed, info, goals, input labels int8)."""
         labels = np.asarray(labels)
         self._check_geometry(info, labels.shape)
         goals = self.check_goals(goals)
         layers, observed = labels_to_layers(labels, self.num_layers)
-        labels = np.asarray(labels, np.int8)
-        return self._complete(layers.astype(np.float32), observed, info, goals, labels, t0)
+        return layers.astype(np.float32), observed, info, goals, np.asarray(labels, np.int8)
 
     def complete_layer_probs(self, probs, observed, info, goals=()) -> CompletionResult:
         """probs (16, H, W) in [0, 1], observed bool (H, W), info GridInfo, goals layer indices."""
@@ -215,13 +218,7 @@ class MapCompleter:
         (labels, info, goals) as complete_labels' arguments; -> one CompletionResult each, in order
         (its timings are those of the whole call)."""
         t0 = time.perf_counter()
-        inputs = []
-        for labels, info, goals in maps:
-            labels = np.asarray(labels)
-            self._check_geometry(info, labels.shape)
-            layers, observed = labels_to_layers(labels, self.num_layers)
-            inputs.append((layers.astype(np.float32), observed, info, self.check_goals(goals),
-                           np.asarray(labels, np.int8)))
+        inputs = [self._label_inputs(labels, info, goals) for labels, info, goals in maps]
         t_model = time.perf_counter()
         outputs = complete_maps(self.model, [(a[0], a[1], a[2].resolution, a[3]) for a in inputs],
                                 overlap=self.overlap)

@@ -27,12 +27,13 @@ import time
 
 import numpy as np
 
+from fastmap_ros import settings
 from fastmap_ros.runtime import onnx_backend
 from fastmap_ros.runtime.onnx_backend import GRAPH_VERSION
 
 log = logging.getLogger('fastmap_ros')
 
-BACKENDS = ('auto', 'torch', 'onnx', 'onnx-int8')
+BACKENDS = settings.BACKENDS  # 'auto', 'torch', 'onnx', 'onnx-int8'
 ORT_BACKENDS = ('onnx', 'onnx-int8')
 # dynamic int8 quantization takes one activation scale per call: run such a graph one window per call,
 # so that a window's result never depends on the other windows of its batch (a map's windows, the bag
