@@ -9,7 +9,7 @@ from dataclasses import dataclass
 INPUT_TOPIC = '/fastmap/semantic_map'
 GOAL_TOPIC = '/fastmap/goal'
 OUTPUT_PREFIX = '/fastmap'
-BACKENDS = ('auto', 'torch', 'onnx', 'onnx-int8')
+BACKENDS = ('auto', 'torch', 'torch-bf16', 'onnx', 'onnx-int8')
 INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = ('volatile', 'transient_local')
 
@@ -38,7 +38,8 @@ SETTINGS = (
     Setting('model_path', '', 'FastMap model (.safetensors); empty: the shipped default.'),
     Setting('threads', 2, 'CPU threads for inference.', lo=1, hi=64),
     Setting('backend', 'auto',
-            'Inference backend: torch, onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or auto '
+            'Inference backend: torch, torch-bf16 (the transformer in bfloat16: fast on CPUs with AMX '
+            'or AVX-512 BF16), onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or auto '
             '(fastest that passes the accuracy gate). An ONNX export not cached yet is made in a child '
             'process (the node runs on torch meanwhile) and cached beside the model.', choices=BACKENDS),
     Setting('context_decoder', True,

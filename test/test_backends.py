@@ -142,7 +142,8 @@ def test_corrupt_cached_graph_is_exported_again(small, tmp_path, monkeypatch, ca
 
 def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
     """The measured agreements, with timings made up so that the answer is known: onnx-int8 the
-    fastest but under the gate, onnx faster than torch -> onnx; the second load reads the decision."""
+    fastest but under the gate, onnx faster than torch and torch-bf16 -> onnx; the second load reads
+    the decision."""
     calls, measured = [], []
     monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, calls))
     real_measure = backends.measure
@@ -150,8 +151,8 @@ def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
     def measure(*args, **kwargs):
         measured.append(1)
         results = real_measure(*args, **kwargs)
-        assert set(results) == {'torch', 'onnx', 'onnx-int8'}
-        for name, ms in (('torch', 10.0), ('onnx', 8.0), ('onnx-int8', 4.0)):
+        assert set(results) == {'torch', 'torch-bf16', 'onnx', 'onnx-int8'}
+        for name, ms in (('torch', 10.0), ('torch-bf16', 9.0), ('onnx', 8.0), ('onnx-int8', 4.0)):
             results[name]['ms'] = ms
         results['onnx-int8']['agreement'] = backends.GATE_MIN_AGREEMENT - 0.01
         return results

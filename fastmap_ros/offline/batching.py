@@ -12,7 +12,7 @@ MAX_WINDOWS = 32  # windows in one model call (tiling.complete_map's max_batch)
 DEFAULT_BATCH = 1  # batching gave no measurable gain on a 2-core CPU: see benchmarks/bench_bag.py
 # backends whose result for a window does not depend on the other windows of its batch (every one:
 # the int8 graph runs one window per call, see runtime/backends.PER_WINDOW)
-BATCH_INVARIANT_BACKENDS = ('torch', 'onnx', 'onnx-int8')
+BATCH_INVARIANT_BACKENDS = ('torch', 'torch-bf16', 'onnx', 'onnx-int8')
 
 
 class _WindowRequest:

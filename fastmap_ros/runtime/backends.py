@@ -1,8 +1,10 @@
 """Backend selection for FastMap's token step (encode + transformer + softmax).
 
-backend: 'torch' (eager fp32, the reference), 'onnx' (ONNX Runtime fp32), 'onnx-int8' (ONNX Runtime,
-dynamically quantized int8 weights) or 'auto': export both graphs, run the accuracy gate and a short
-timing on a fixed generated input (GATE_WINDOWS windows) and take the fastest backend that passes.
+backend: 'torch' (eager fp32, the reference), 'torch-bf16' (eager, the transformer's weights and
+activations in bfloat16: fast where the CPU has AMX or AVX-512 BF16, slow where it emulates them),
+'onnx' (ONNX Runtime fp32), 'onnx-int8' (ONNX Runtime, dynamically quantized int8 weights) or 'auto':
+export both graphs, run the accuracy gate and a short timing of every candidate on a fixed generated
+input (GATE_WINDOWS windows) and take the fastest backend that passes.
 
 Exports are made once and cached beside the checkpoint, `<stem>.<sha16>.g<version>.onnx` and
 `<stem>.<sha16>.g<version>.int8.onnx` with sha16 the first 16 hex digits of the checkpoint's sha256
@@ -33,8 +35,9 @@ from fastmap_ros.runtime.onnx_backend import GRAPH_VERSION
 
 log = logging.getLogger('fastmap_ros')
 
-BACKENDS = settings.BACKENDS  # 'auto', 'torch', 'onnx', 'onnx-int8'
+BACKENDS = settings.BACKENDS  # 'auto', 'torch', 'torch-bf16', 'onnx', 'onnx-int8'
 ORT_BACKENDS = ('onnx', 'onnx-int8')
+TORCH_BACKENDS = ('torch', 'torch-bf16')  # nothing to export
 # dynamic int8 quantization takes one activation scale per call: run such a graph one window per call,
 # so that a window's result never depends on the other windows of its batch (a map's windows, the bag
 # tool's batches, the windows a map reuses from the previous one)
@@ -112,6 +115,30 @@ class TorchRunner:
         m = self.model
         tokens, masked = m.tokens_in(torch.as_tensor(layers), torch.as_tensor(observed))
         return tokens, masked, m.token_probs(tokens, torch.as_tensor(goals), conditional)
+
+
+class Bf16Runner:
+    """The token step with the transformer in bfloat16 (a converted copy; oneDNN runs it on AMX or
+    AVX-512 BF16 where the CPU has them). The encoder stays float32: token bits are signs of its
+    features, and a sign near zero must not flip with the precision. One window per transformer
+    call, so that a window's result never depends on its batch (kernels differ by batch size, and a
+    bfloat16 rounding can follow)."""
+
+    def __init__(self, model):
+        import copy
+        import torch
+        self.model = model
+        self.transformer = copy.deepcopy(model.transformer).to(torch.bfloat16).eval()
+
+    def __call__(self, layers, observed, goals, conditional, min_observed):
+        import torch
+        m = self.model
+        with torch.no_grad():
+            tokens, masked = m.tokens_in(torch.as_tensor(layers), torch.as_tensor(observed))
+            goals = torch.as_tensor(goals)
+            logits = torch.cat([self.transformer(tokens[i:i + 1], goals[i:i + 1] if conditional else None)
+                                for i in range(len(tokens))])
+            return tokens, masked, torch.softmax(logits.float(), -1)
 
 
 def _versions() -> str:
@@ -207,8 +234,8 @@ def decide_auto(model, threads: int, paths: dict, sha: str):
     if entry:
         name = entry['backend']
         log.info('fastmap: auto backend %s (cached decision in %s)', name, paths['decision'])
-        return name, (None if name == 'torch' else load_runner(model, name, threads, paths, sha))
-    runners, errors = {'torch': TorchRunner(model)}, {}
+        return name, _runner(model, name, threads, paths, sha)
+    runners, errors = {'torch': TorchRunner(model), 'torch-bf16': Bf16Runner(model)}, {}
     for kind in ORT_BACKENDS:
         try:
             runners[kind] = load_runner(model, kind, threads, paths, sha)
@@ -228,14 +255,24 @@ def decide_auto(model, threads: int, paths: dict, sha: str):
     return name, (None if name == 'torch' else runners[name])
 
 
+def _runner(model, name: str, threads: int, paths: dict, sha: str):
+    """The runner of a backend by name (None: torch, FastMap's own path)."""
+    if name == 'torch':
+        return None
+    if name == 'torch-bf16':
+        return Bf16Runner(model)
+    return load_runner(model, name, threads, paths, sha)
+
+
 def _decision_key(threads: int) -> str:
-    return f'threads={threads};cpus={os.cpu_count()};{_versions()}'
+    # the candidates are part of the key: a decision made without one of them is made again
+    return f'threads={threads};cpus={os.cpu_count()};{_versions()};candidates={",".join(BACKENDS[1:])}'
 
 
 def is_prepared(model_path: str, backend: str, threads: int) -> bool:
     """True when select_backend(backend) needs no export and no measurement: the graph (and for
     auto its cached decision for these threads, cores and versions) is there."""
-    if backend == 'torch':
+    if backend in TORCH_BACKENDS:
         return True
     try:
         sha = file_sha256(model_path)
@@ -243,7 +280,7 @@ def is_prepared(model_path: str, backend: str, threads: int) -> bool:
         if backend in ORT_BACKENDS:
             return os.path.isfile(paths[backend])
         _, entry = _cached_decision(paths, sha, threads)
-        return bool(entry) and (entry['backend'] == 'torch' or os.path.isfile(paths[entry['backend']]))
+        return bool(entry) and (entry['backend'] in TORCH_BACKENDS or os.path.isfile(paths[entry['backend']]))
     except Exception:  # noqa: BLE001 - anything odd: not prepared
         return False
 
@@ -306,7 +343,7 @@ def select_backend(model, backend: str = None, threads: int = None):
         paths = cache_paths(model.path, sha)
         if backend == 'auto':
             return decide_auto(model, threads, paths, sha)
-        return backend, load_runner(model, backend, threads, paths, sha)
+        return backend, _runner(model, backend, threads, paths, sha)
     except Exception as e:  # noqa: BLE001 - the node must start whatever went wrong here
         log.warning('fastmap: backend %s failed (%s: %s); running on torch', backend, type(e).__name__, e)
         return 'torch', None

@@ -8,6 +8,7 @@ import torch
 
 from fastmap_ros.runtime.backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
                                           select_backend)
+from fastmap_ros.runtime import fused_residual
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
 from fastmap_ros.model.layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
@@ -25,8 +26,8 @@ class FastMap:
     min_observed: a patch whose observed share is below this is given to the transformer as the mask
     token; otherwise it is encoded from its observed cells (unobserved ones read as empty).
     backend: where the token step (encode + transformer + softmax) runs, one of backends.BACKENDS
-    ('torch', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend says which
-    one it got (an ONNX Runtime problem falls back to torch with a warning).
+    ('torch', 'torch-bf16', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend
+    says which one it got (an ONNX Runtime problem falls back to torch with a warning).
     background: when the backend needs an export or auto's measurement first, run on torch now and
     prepare it in a child process, switching once it is ready (then on_backend(name) is called);
     a start that never waits for an export (the node).
@@ -51,6 +52,10 @@ class FastMap:
         self.mask_index = self.transformer.mask_index
         # (2^b, C*16*16): decoded probabilities of every token; decoding is a lookup / matmul
         self.table = self.tokenizer.patch_table().reshape(self.tokenizer.vocab_size, -1)
+        # the residual decoder's fused path (fused_residual.py): the default decoding's fast form
+        self.fused = True  # False: the reference path (the decoder's forward), for comparisons
+        self._fused = (fused_residual.FusedResidual(self.context, self.table)
+                       if self.context is not None and fused_residual.supports(self.context) else None)
         requested = backend or os.environ.get(ENV_BACKEND) or 'torch'
         self._threads = int(threads or torch.get_num_threads())
         self.preparing = None  # the backend being prepared in the background, if any
@@ -125,27 +130,21 @@ class FastMap:
         logits = self.transformer(tokens, goals if conditional else None)
         return torch.softmax(logits.float(), -1)
 
-    @torch.no_grad()
-    def patch_decode(self, layers, observed, goals, conditional: bool = True, return_tokens: bool = False):
-        """The tokenizer's decode of the completed token grid, before the context decoder and
-        paste-back. Tensors in: layers (B, 16, 224, 224) float, observed (B, 224, 224) bool, goals (B,)
-        int64. Returns (decoded (B, 16, 224, 224), goal likelihood (B, 224, 224)) tensors, and with
-        return_tokens (argmax decoding only) the completed token grid (B, 196) as a third."""
-        B = layers.shape[0]
+    def _token_step(self, layers, observed, goals, conditional):
+        """-> (own tokens (B, 196) with masked patches' own token clamped, patch_masked (B, 196),
+        probs (B, 196, 2^b)) from the backend of the moment."""
         runner = self._runner  # read once: a background preparation may switch it
         if runner is None:
             tokens, masked = self.tokens_in(layers, observed)
             probs = self.token_probs(tokens, goals, conditional)
         else:
             tokens, masked, probs = runner(layers, observed, goals, conditional, self.min_observed)
-        # observed patches decode their own token by table lookup; only masked patches need the
-        # expectation under the transformer's distribution (or its argmax)
-        own = tokens.clamp_max(self.mask_index - 1)
-        decoded = self.table[own]  # B, 196, C*16*16
-        probs_m = probs[masked]
-        decoded[masked] = self.table[probs_m.argmax(-1)] if self.decode == 'argmax' else probs_m @ self.table
-        out = patches_to_map(decoded.view(B, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
-        # goal likelihood: the marginal probability of the goal layer (always the expectation)
+        return tokens.clamp_max(self.mask_index - 1), masked, probs
+
+    def _goal_likelihood(self, own, masked, probs, goals):
+        """(B, 224, 224) marginal probability of each case's goal layer (always the expectation under
+        the token distribution on masked patches; the own token's decode elsewhere); 0 without a goal."""
+        B = own.shape[0]
         g = goals.clamp_min(1)
         goal_table = self.table.view(-1, NUM_LAYERS, PATCH * PATCH)  # V, C, 256
         gl = goal_table[own, g.view(B, 1)]  # B, 196, 256
@@ -153,7 +152,23 @@ class FastMap:
             rows = masked & (g == goal).view(B, 1)
             gl[rows] = probs[rows] @ goal_table[:, goal]
         gl = patches_to_map(gl.view(B, GRID, GRID, 1, PATCH, PATCH))[:, 0]
-        gl = torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+        return torch.where((goals >= 1).view(B, 1, 1), gl, torch.zeros_like(gl))
+
+    @torch.no_grad()
+    def patch_decode(self, layers, observed, goals, conditional: bool = True, return_tokens: bool = False):
+        """The tokenizer's decode of the completed token grid, before the context decoder and
+        paste-back. Tensors in: layers (B, 16, 224, 224) float, observed (B, 224, 224) bool, goals (B,)
+        int64. Returns (decoded (B, 16, 224, 224), goal likelihood (B, 224, 224)) tensors, and with
+        return_tokens (argmax decoding only) the completed token grid (B, 196) as a third."""
+        B = layers.shape[0]
+        own, masked, probs = self._token_step(layers, observed, goals, conditional)
+        # observed patches decode their own token by table lookup; only masked patches need the
+        # expectation under the transformer's distribution (or its argmax)
+        decoded = self.table[own]  # B, 196, C*16*16
+        probs_m = probs[masked]
+        decoded[masked] = self.table[probs_m.argmax(-1)] if self.decode == 'argmax' else probs_m @ self.table
+        out = patches_to_map(decoded.view(B, GRID, GRID, NUM_LAYERS, PATCH, PATCH))
+        gl = self._goal_likelihood(own, masked, probs, goals)
         if return_tokens:
             if self.decode != 'argmax':
                 raise ValueError('return_tokens needs argmax decoding')
@@ -161,6 +176,19 @@ class FastMap:
             own[masked] = probs_m.argmax(-1)
             return out, gl, own
         return out, gl
+
+    @torch.no_grad()
+    def fused_decode(self, layers, observed, goals, conditional: bool = True):
+        """complete_windows' probabilities and goal likelihood (tensors, before the likelihood's
+        paste-back) through the residual decoder's fused path; None where it does not apply."""
+        if self._fused is None or not self.use_context or self.decode != 'argmax':
+            return None
+        own, masked, probs = self._token_step(layers, observed, goals, conditional)
+        completed = torch.where(masked, probs.argmax(-1), own)
+        gl = self._goal_likelihood(own, masked, probs, goals)
+        goals = goals if conditional else torch.full_like(goals, -1)
+        out = self._fused(layers, observed, goals, completed, gl)
+        return out, goal_output(self.context, out, gl, goals)
 
     @torch.no_grad()
     def context_logits(self, layers, observed, goals, conditional: bool = True):
@@ -183,14 +211,17 @@ class FastMap:
         observed = torch.as_tensor(np.asarray(observed, dtype=bool))
         goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
         B = layers.shape[0]
-        if self.context_active:
+        fused = self.fused_decode(layers, observed, goals, conditional) if self.fused else None
+        if fused is not None:
+            out, gl = fused
+        elif self.context_active:
             logits, gl = self.context_logits(layers, observed, goals, conditional)
             out = torch.sigmoid(logits)
             gl = goal_output(self.context, out, gl, goals if conditional else torch.full_like(goals, -1))
         else:
             out, gl = self.patch_decode(layers, observed, goals, conditional)
-        # paste-back: observed cells are the input
-        out = torch.where(observed.unsqueeze(1), layers, out)
+        if fused is None:  # paste-back (the fused path has done it): observed cells are the input
+            out = torch.where(observed.unsqueeze(1), layers, out)
         g = goals.clamp_min(1)
         goal_layer = layers[torch.arange(B), g]
         gl = torch.where(observed, goal_layer * (goals >= 1).view(B, 1, 1), gl)
