@@ -63,7 +63,7 @@ def main(argv=None):
     with tempfile.TemporaryDirectory() as tmp:
         params = [f'threads:={args.threads}', *args.params]
         node = start_completer(Path(tmp), *params)
-        client = Client(node.domain)
+        client = Client(node.domain, diagnostics=True)
         try:
             if 'preparing' in node.wait_line('model '):
                 node.wait_line('from now on', timeout=900)  # the background backend is ready
@@ -76,6 +76,7 @@ def main(argv=None):
                 t0 = time.perf_counter()
                 client.publish_map(msg)
                 latency.append((time.perf_counter() - t0) * 1e3)
+            node_side = _node_side(client, len(grids))
             after = statistics.median(vitb_reference.forward_ms(args.threads, args.vitb_repeats, model=reference))
             load = _load(client, grids, args.rate, args.duration) if args.rate > 0 else None
         finally:
@@ -89,11 +90,40 @@ def main(argv=None):
     print(f'| ViT-B reference, eager fp32 (before {before:.1f}, after {after:.1f}) | {vitb:.1f} | | | 1.00x | |')
     print(f'| node end to end (publish -> completed map) | {s["p50"]:.1f} | {s["mean"]:.1f} | {s["p95"]:.1f} '
           f'| {vitb / s["p50"]:.2f}x | {vitb / s["mean"]:.2f}x |')
+    if node_side:
+        print('| node side, its own /diagnostics: receipt -> grids published | '
+              + ' | '.join(f'{v:.1f}' for v in (node_side['latency_ms']['p50'], node_side['latency_ms']['mean'],
+                                                  node_side['latency_ms']['p95'])) + ' | | |')
+        print('node-side medians, ms: ' + ', '.join(f'{k} {v["p50"]:.1f}' for k, v in node_side.items()))
     if load:
         print(f'\nat {args.rate:g} maps/s for {args.duration:g} s: {load["published"]} published, '
               f'{load["completed"]} completed, {load["missing"]} not completed (dropped); '
               f'latency p50 {load["p50"]:.1f} ms, p95 {load["p95"]:.1f} ms')
     return 0
+
+
+def _node_side(client, count, timeout=10.0):
+    """The node's own figures of the last `count` maps, from the /diagnostics it publishes after each
+    one (latency_ms: receipt -> grids published; model_ms, adapters_ms, post_ms) -> {key: stats}."""
+    deadline = time.monotonic() + timeout
+    per_map = {}
+    while time.monotonic() < deadline:
+        with client.diag.cond:
+            msgs = list(client.diag.msgs)
+        for msg in msgs:
+            for status in msg.status:
+                v = {kv.key: kv.value for kv in status.values}
+                if 'maps_completed' in v and 'model_ms' in v:
+                    per_map[int(v['maps_completed'])] = v
+        done = sorted(per_map)[-count:]
+        if len(done) >= count:
+            break
+        time.sleep(0.1)
+    if not per_map:
+        return {}
+    rows = [per_map[k] for k in sorted(per_map)[-count:]]
+    return {key: _stats([float(r[key]) for r in rows if key in r])
+            for key in ('latency_ms', 'model_ms', 'adapters_ms', 'post_ms') if any(key in r for r in rows)}
 
 
 def _load(client, grids, rate, duration):
