@@ -91,9 +91,9 @@ def main(argv=None):
     print(f'| node end to end (publish -> completed map) | {s["p50"]:.1f} | {s["mean"]:.1f} | {s["p95"]:.1f} '
           f'| {vitb / s["p50"]:.2f}x | {vitb / s["mean"]:.2f}x |')
     if node_side:
-        print('| node side, its own /diagnostics: receipt -> grids published | '
-              + ' | '.join(f'{v:.1f}' for v in (node_side['latency_ms']['p50'], node_side['latency_ms']['mean'],
-                                                  node_side['latency_ms']['p95'])) + ' | | |')
+        own = node_side['latency_ms']
+        print(f'| node side, its own /diagnostics: receipt -> grids published | {own["p50"]:.1f} | '
+              f'{own["mean"]:.1f} | {own["p95"]:.1f} | | |')
         print('node-side medians, ms: ' + ', '.join(f'{k} {v["p50"]:.1f}' for k, v in node_side.items()))
     if load:
         print(f'\nat {args.rate:g} maps/s for {args.duration:g} s: {load["published"]} published, '
