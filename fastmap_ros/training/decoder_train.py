@@ -72,26 +72,29 @@ def save_decoder_snapshot(run_dir, cfg, fastmap, module, init_path, step):
 
 
 def make_pool(fastmap, floors: list, count: int, seed: int, p_object, p_uncond, ratios, path, batch=16):
-    """`count` masked training windows completed by the frozen model, saved at `path` (npz) and
-    reused when it exists: truth (packed bits), patch_mask (N, 196), goals, tokens (N, 196) and the
-    goal likelihood (float16)."""
+    """`count` masked training windows, saved at `path` (npz) and reused when it exists: truth
+    (packed bits), patch_mask (N, 196), goals, and where `fastmap` (the frozen model) is given its
+    completion: tokens (N, 196) and the goal likelihood (float16). fastmap None: windows and masks
+    only, for a network that completes the map on its own (the SSCNav U-Net); with the same seed
+    they are the same windows and masks."""
     if os.path.exists(path):
         with np.load(path) as z:
             return {k: z[k] for k in z.files}
     rng = np.random.default_rng(seed)
-    out = {k: [] for k in POOL_FIELDS}
+    out = {k: [] for k in (POOL_FIELDS if fastmap is not None else POOL_FIELDS[:3])}
     wins, masks, goals = [], [], []
 
     def flush():
-        truth = torch.from_numpy(np.stack(wins)).float()
-        obs = torch.from_numpy(np.stack([patch_mask_to_cells(~m) for m in masks]))
-        g = torch.tensor(goals, dtype=torch.int64)
-        _, gl, tokens = fastmap.patch_decode(truth * obs.unsqueeze(1), obs, g, return_tokens=True)
+        if fastmap is not None:
+            truth = torch.from_numpy(np.stack(wins)).float()
+            obs = torch.from_numpy(np.stack([patch_mask_to_cells(~m) for m in masks]))
+            g = torch.tensor(goals, dtype=torch.int64)
+            _, gl, tokens = fastmap.patch_decode(truth * obs.unsqueeze(1), obs, g, return_tokens=True)
+            out['tokens'].append(tokens.numpy().astype(np.int16))
+            out['likelihood'].append(gl.numpy().astype(np.float16))
         out['truth'].append(np.packbits(np.stack(wins), axis=-1))
         out['patch_mask'].append(np.stack(masks))
         out['goals'].append(np.array(goals, np.int16))
-        out['tokens'].append(tokens.numpy().astype(np.int16))
-        out['likelihood'].append(gl.numpy().astype(np.float16))
         wins.clear(), masks.clear(), goals.clear()
 
     t0 = time.time()
@@ -109,6 +112,31 @@ def make_pool(fastmap, floors: list, count: int, seed: int, p_object, p_uncond, 
     os.replace(path + '.tmp.npz', path)
     print(f'pool {path}: {count} windows in {time.time() - t0:.0f} s', flush=True)
     return pool
+
+
+def make_pools(cc: dict, seed: int, run_dir: str, fastmap=None) -> dict:
+    """{dataset: pool} at a decoder config's `pool` sizes, from the training split of
+    params/splits.yaml (or of cc['splits']); ProcTHOR only where `procthor_share` > 0."""
+    sizes = cc.get('pool', {'gibson': 6000, 'procthor': 4000})
+    splits = load_splits(cc['splits']) if cc.get('splits') else None
+    ratios = tuple(cc.get('mask_ratios', (0.2, 0.75)))
+    pools = {}
+    for i, name in enumerate(('gibson', 'procthor')):
+        if sizes.get(name, 0) and (name == 'gibson' or float(cc.get('procthor_share', 0.0)) > 0):
+            floors = list(split_floors(name, 'train', splits).values())
+            pools[name] = make_pool(fastmap, floors, int(sizes[name]), seed + 3000 + i, cc['p_object_mask'],
+                                    cc['p_unconditional'], ratios, os.path.join(run_dir, f'pool_{name}.npz'))
+    return pools
+
+
+def pool_draw(pools: dict, batch: int, share: float, rng):
+    """Yields (dataset, pool indices) of one step's batch: binomial(batch, share) windows from
+    ProcTHOR, the rest from Gibson (a generator, so each part's indices are drawn just before it
+    is used, the order of random draws the residual decoder was trained with)."""
+    n_pro = int(rng.binomial(batch, share)) if 'procthor' in pools else 0
+    for name, n in (('gibson', batch - n_pro), ('procthor', n_pro)):
+        if n:
+            yield name, rng.integers(0, len(pools[name]['goals']), n)
 
 
 def _turn(x: np.ndarray, k: int, flip: bool) -> np.ndarray:
@@ -133,35 +161,44 @@ class TurnedTables:
             1, GRID, GRID, NUM_LAYERS, PATCH, PATCH))[0]
 
 
+def turned_windows(pool, idx, rng):
+    """Pool windows idx, each turned by a random symmetry of the square. -> (truth float32
+    (B, C, H, W), observed (B, H, W) bool, goals (B,) int64 tensor, the (k, flip) of each)."""
+    truth, obs, turns = [], [], []
+    for i in idx:
+        k, flip = int(rng.integers(4)), bool(rng.integers(2))
+        truth.append(_turn(np.unpackbits(pool['truth'][i], axis=-1), k, flip))
+        obs.append(patch_mask_to_cells(~_turn(pool['patch_mask'][i].reshape(GRID, GRID), k, flip).reshape(-1)))
+        turns.append((k, flip))
+    goals = torch.from_numpy(pool['goals'][idx].astype(np.int64))
+    return np.stack(truth).astype(np.float32), np.stack(obs), goals, turns
+
+
+def random_crops(tensors: list, crop: int, rng, keep=()) -> list:
+    """Every tensor of a batch cut to one random crop x crop part per row, on the patch grid (the
+    same part for all tensors); those at the positions in `keep` (per-row values) pass unchanged."""
+    starts = rng.integers(0, (tensors[0].shape[-1] - crop) // PATCH + 1, (len(tensors[0]), 2)) * PATCH
+
+    def cut(x):
+        return torch.stack([x[b, ..., y:y + crop, z:z + crop] for b, (y, z) in enumerate(starts)])
+    return [x if j in keep else cut(x) for j, x in enumerate(tensors)]
+
+
 def pool_batch(tables: TurnedTables, pool, idx, rng, crop: int = None):
     """Decoder inputs for pool windows idx, each turned by a random symmetry of the square, and
     with `crop` cut to a random crop x crop part on the patch grid (nearest fill and distance are
     computed on the whole window first, as at inference; the decoder is convolutional).
     -> (inputs tuple as the decoder takes them, truth (B, C, H, W), masked (B, H, W))."""
-    truth, obs, decoded, gl = [], [], [], []
-    for i in idx:
-        k, flip = int(rng.integers(4)), bool(rng.integers(2))
-        truth.append(_turn(np.unpackbits(pool['truth'][i], axis=-1), k, flip))
-        obs.append(patch_mask_to_cells(~_turn(pool['patch_mask'][i].reshape(GRID, GRID), k, flip).reshape(-1)))
-        decoded.append(tables.decode(pool['tokens'][i], k, flip))
-        gl.append(_turn(pool['likelihood'][i], k, flip))
-    truth = np.stack(truth).astype(np.float32)
-    obs = np.stack(obs)
+    truth, obs, goals, turns = turned_windows(pool, idx, rng)
+    decoded = [tables.decode(pool['tokens'][i], k, flip) for i, (k, flip) in zip(idx, turns)]
+    gl = [_turn(pool['likelihood'][i], k, flip) for i, (k, flip) in zip(idx, turns)]
     layers = truth * obs[:, None]
     nearest, dist = nearest_fill(layers, obs, return_distance=True)
-    goals = torch.from_numpy(pool['goals'][idx].astype(np.int64))
-    obs_t = torch.from_numpy(obs)
-    inputs = [torch.stack(decoded), torch.from_numpy(layers), obs_t, torch.from_numpy(nearest),
+    inputs = [torch.stack(decoded), torch.from_numpy(layers), torch.from_numpy(obs), torch.from_numpy(nearest),
               torch.from_numpy(np.stack(gl).astype(np.float32)), goals, torch.from_numpy(dist)]
     truth = torch.from_numpy(truth)
     if crop:
-        cells = truth.shape[-1]
-        starts = rng.integers(0, (cells - crop) // PATCH + 1, (len(idx), 2)) * PATCH
-
-        def cut(x):
-            return torch.stack([x[b, ..., y:y + crop, z:z + crop] for b, (y, z) in enumerate(starts)])
-        inputs = [x if j == 5 else cut(x) for j, x in enumerate(inputs)]
-        truth = cut(truth)
+        *inputs, truth = random_crops(inputs + [truth], crop, rng, keep=(5,))
     return tuple(inputs), truth, ~inputs[2]
 
 
@@ -205,17 +242,9 @@ def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_stat
     cc = cfg['train']['context']
     torch.manual_seed(cfg['train']['seed'])
     fastmap, module, opt, ckpt, step = decoder_setup(cfg, init_path, run_dir, load_state)
-    ratios = tuple(cc.get('mask_ratios', (0.2, 0.75)))
-    sizes = cc.get('pool', {'gibson': 6000, 'procthor': 4000})
     share = float(cc.get('procthor_share', 0.0))
     splits = load_splits(cc['splits']) if cc.get('splits') else None  # default: params/splits.yaml
-    pools = {}
-    for i, name in enumerate(('gibson', 'procthor')):
-        if sizes.get(name, 0) and (name == 'gibson' or share > 0):
-            floors = list(split_floors(name, 'train', splits).values())
-            pools[name] = make_pool(fastmap, floors, int(sizes[name]), cfg['train']['seed'] + 3000 + i,
-                                    cc['p_object_mask'], cc['p_unconditional'], ratios,
-                                    os.path.join(run_dir, f'pool_{name}.npz'))
+    pools = make_pools(cc, cfg['train']['seed'], run_dir, fastmap)
     val = {name: ValCases(fastmap, split_floors(name, 'val', splits), cc['val_cases'], seed=1)
            for name in ('gibson', 'procthor')}
     refs = {name: v.score() for name, v in val.items()}
@@ -225,12 +254,8 @@ def train_residual(cfg, init_path, run_dir, log, steps_fn, save_state, load_stat
     total = cc['steps']
     module.train()
     for step, bar in steps_fn(opt, step, total, cc['lr'], 'context[residual]'):
-        n_pro = int(rng.binomial(cc['batch'], share)) if 'procthor' in pools else 0
-        parts = []
-        for name, n in (('gibson', cc['batch'] - n_pro), ('procthor', n_pro)):
-            if n:
-                parts.append(pool_batch(tables, pools[name], rng.integers(0, len(pools[name]['goals']), n), rng,
-                                        cc.get('crop')))
+        parts = [pool_batch(tables, pools[name], idx, rng, cc.get('crop'))
+                 for name, idx in pool_draw(pools, cc['batch'], share, rng)]
         inputs = tuple(torch.cat([p[0][j] for p in parts]) for j in range(7))
         truth, masked = torch.cat([p[1] for p in parts]), torch.cat([p[2] for p in parts])
         loss = decoder_step(module, opt, bar, masked_loss(module(*inputs), truth, masked, inputs[5]))
