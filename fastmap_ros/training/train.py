@@ -1,11 +1,13 @@
 """`python -m fastmap_ros train`: BitVAE tokenizer, then token dataset, then mask transformer; then
-(`--stage context`, from a trained model file) the context decoder with both of them frozen.
+(`--stage context`, from a trained model file) the context decoder with both of them frozen;
+`--stage sscnav`: the SSCNav-style U-Net of eval's comparison row, alone (training/sscnav_train.py).
 
 Every stage checkpoints into the run directory and resumes from it when started again."""
 import argparse
 import json
 import math
 import os
+import shutil
 import time
 
 import numpy as np
@@ -324,8 +326,9 @@ def main(argv=None):
     ap.add_argument('--run-dir', default=os.path.join('runs', 'default'))
     ap.add_argument('--variant', choices=VARIANTS, default='objmask',
                     help='objmask: object-aware masking + goal token; random: random masks only, no goal')
-    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context'), default='all',
-                    help='context: the context decoder on the frozen model of --init')
+    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context', 'sscnav'), default='all',
+                    help='context: the context decoder on the frozen model of --init; '
+                         'sscnav: the SSCNav U-Net comparison model (no --init)')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
     ap.add_argument('--init', default=None,
                     help='fine-tune: take the tokenizer and the starting transformer from this model file '
@@ -349,7 +352,7 @@ def _train(args):
     os.makedirs(args.run_dir, exist_ok=True)
     val_names = cfg['train']['val_floors']
     residual = args.stage == 'context' and cfg.get('context_decoder', {}).get('kind') == 'residual'
-    if not residual:  # the residual decoder takes its floors and houses from params/splits.yaml
+    if not residual and args.stage != 'sscnav':  # those two take their floors and houses from params/splits.yaml
         train = list(load_floors(args.maps, exclude=val_names).values())
         val = list(load_floors(args.maps, names=val_names).values())
     t0 = time.time()
@@ -359,6 +362,13 @@ def _train(args):
     if ranks.world > 1 and (args.stage != 'transformer' or not os.path.exists(tok_path) and not args.init):
         raise SystemExit(f'under torchrun ({ranks.world} ranks) only --stage transformer runs data-parallel: '
                          'train the tokenizer (and the context decoder) in one process')
+    if args.stage == 'sscnav':
+        from fastmap_ros.training.sscnav_train import train_sscnav
+        _, picked = train_sscnav(cfg, args.run_dir, _log, _steps, _save_state, _load_state)
+        if args.output:
+            shutil.copyfile(picked, args.output)
+        print(f'wrote {args.output or picked} ({round(time.time() - t0)} s this invocation)')
+        return
     if args.stage == 'context':
         if not args.init:
             raise SystemExit('--stage context needs --init MODEL (the tokenizer and transformer to keep)')
