@@ -12,7 +12,7 @@ sscnav_unet:
 train:
   seed: 0
   sscnav:
-    steps: 1400
+    steps: 1700         # run: 840 steps under a 1400-step schedule, resumed from step 840 under this one
     batch: 12
     crop: 128          # cells: random 128 x 128 crops on the patch grid of the 224 x 224 windows
     lr: 0.001
