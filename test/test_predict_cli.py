@@ -53,13 +53,17 @@ def test_predict_cli_rejects_bad_input(tmp_path):
 
 
 def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
-    """`eval` on a small generated maps file: one table with FastMap, both baselines and the
-    true-token ceiling; observed-only scores 0 on masked cells, and the ceiling row uses the truth."""
+    """`eval` on a small generated maps file: one table with FastMap, both baselines, the SSCNav
+    U-Net and the true-token ceiling; observed-only scores 0 on masked cells, and the ceiling row
+    uses the truth."""
+    from fastmap_ros.model.sscnav_unet import save_unet, SSCNavUNet
     from fastmap_ros.model.synthetic_maps import synthetic_house
     floors = {f'house_{k}': synthetic_house(k, 300, 300)[0].astype(bool) for k in range(2)}
     np.savez(tmp_path / 'maps.npz', **floors)
     model = make_tiny_model(tmp_path / 'tiny.safetensors')
     other = make_tiny_model(tmp_path / 'other.safetensors', seed=1)  # other weights: other scores
+    unet_cfg = {'widths': [8, 16, 32], 'blocks': 1, 'mid_blocks': 1}
+    save_unet(str(tmp_path / 'unet.safetensors'), SSCNavUNet(**unet_cfg), unet_cfg)
 
     def evaluate(*args):
         r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'eval', '--maps', str(tmp_path / 'maps.npz'),
@@ -69,12 +73,12 @@ def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
         assert r.returncode == 0, r.stderr
         import json
         return r, json.load(open(tmp_path / 'rows.json'))
-    r, rows = evaluate('--model', model, '--vqvae-model', other)
-    assert set(rows) == {'FastMap', 'FastMap-VQVAE', 'nearest-observed fill', 'observed-only',
+    r, rows = evaluate('--model', model, '--vqvae-model', other, '--sscnav-model', str(tmp_path / 'unet.safetensors'))
+    assert set(rows) == {'FastMap', 'FastMap-VQVAE', 'SSCNav (CNN)', 'nearest-observed fill', 'observed-only',
                          '(ceiling: true tokens)'}
     # the VQ-VAE row is the --vqvae-model file's: the same scores as that file as the main model
-    _, alone = evaluate('--model', other, '--vqvae-model', '')
-    assert 'FastMap-VQVAE' not in alone
+    _, alone = evaluate('--model', other, '--vqvae-model', '', '--sscnav-model', '')
+    assert 'FastMap-VQVAE' not in alone and 'SSCNav (CNN)' not in alone
 
     def scores(row):
         return {k: v for k, v in row.items() if k not in ('size', 'ms_per_map')}

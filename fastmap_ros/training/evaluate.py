@@ -1,6 +1,7 @@
 """`python -m fastmap_ros eval`: objmask50 cases from a maps file, one table of FastMap, FastMap with
 the paper's patch decoder only (where the model has a context decoder), FastMap without
-object-aware masking, FastMap-VQVAE, nearest-observed fill and observed-only on the same cases;
+object-aware masking, FastMap-VQVAE, the SSCNav-style U-Net, nearest-observed fill and observed-only
+on the same cases;
 plus reference rows that are not methods: the decoders' ceilings, the masked patches decoded from
 the ground truth's own tokens (what a transformer that predicts every token right would score)."""
 import argparse
@@ -19,6 +20,7 @@ from fastmap_ros.model.checkpoint import DEFAULT_MODEL, WEIGHTS_DIR
 from fastmap_ros.training.data import load_floors, objmask50_cases
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 from fastmap_ros.model.layers import GRID, NUM_LAYERS, PATCH
+from fastmap_ros.model.sscnav_unet import SSCNAV_MODEL, load_unet
 from fastmap_ros.model.tokenizer import patches_to_map
 from fastmap_ros.training.metrics import ObjMaskMetrics
 from fastmap_ros.training.splits import DATASETS, PARTS, split_floors
@@ -133,11 +135,13 @@ def main(argv=None):
                     help='FastMap trained with random masks only (row skipped if the file is missing)')
     ap.add_argument('--vqvae-model', default=VQVAE_MODEL,
                     help='FastMap-VQVAE: a VQ-VAE tokenizer in place of the BitVAE (row skipped if missing)')
+    ap.add_argument('--sscnav-model', default=SSCNAV_MODEL,
+                    help='SSCNav (CNN): a U-Net that completes the masked map directly (row skipped if missing)')
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
     settings.add_options(ap, ('threads', 'backend'))
     ap.add_argument('--json', default=None, help='also write the rows as JSON here')
     ap.add_argument('--quick', action='store_true',
-                    help='only FastMap, its patch decoder and nearest fill (no ablation, VQ-VAE, ceiling rows)')
+                    help='only FastMap, its patch decoder and nearest fill (no ablation, VQ-VAE, SSCNav, ceiling rows)')
     ap.add_argument('--per-layer', action='store_true', help='also print masked IoU per layer')
     args = ap.parse_args(argv)
     if args.floors:
@@ -162,7 +166,7 @@ def main(argv=None):
         rows['FastMap, patch decoder only']['size'] = _size(model)
         model.use_context = True
     if args.quick:
-        args.ablation_model = args.vqvae_model = None
+        args.ablation_model = args.vqvae_model = args.sscnav_model = None
     if args.ablation_model and os.path.exists(args.ablation_model):
         ablation = FastMap(args.ablation_model, threads=args.threads, decode=args.decode, backend=args.backend)
         rows['FastMap w/o ObMask'] = evaluate(model_predictor(ablation, False), cases)
@@ -171,6 +175,11 @@ def main(argv=None):
         vqvae = FastMap(args.vqvae_model, threads=args.threads, decode=args.decode, backend=args.backend)
         rows['FastMap-VQVAE'] = evaluate(model_predictor(vqvae, True), cases)
         rows['FastMap-VQVAE']['size'] = _size(vqvae)
+    if args.sscnav_model and os.path.exists(args.sscnav_model):
+        unet = load_unet(args.sscnav_model)[0]
+        rows['SSCNav (CNN)'] = evaluate(unet.complete, cases)
+        mb = os.path.getsize(args.sscnav_model) / 1e6
+        rows['SSCNav (CNN)']['size'] = f'{mb:.1f} MB / {unet.num_params / 1e6:.2f} M'
     rows['nearest-observed fill'] = evaluate(nearest_observed_fill, cases)
     if not args.quick:
         rows['observed-only'] = evaluate(observed_only, cases)
