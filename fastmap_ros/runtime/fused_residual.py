@@ -33,10 +33,13 @@ class FusedResidual:
 
     def __init__(self, decoder: ResidualDecoder, table: torch.Tensor, dtype: torch.dtype = torch.float32):
         """table: (2^b, C * 16 * 16) decoded probabilities of every token (FastMap.table); dtype: of the
-        convolutions (bfloat16: their weights are a converted copy), the rest stays float32."""
+        convolutions (bfloat16: their weights are a converted copy in channels-last layout, which
+        oneDNN runs on AMX where the CPU has it); the full-resolution work stays float32."""
         self.d = decoder
         self.dtype = dtype
-        self.net = copy.deepcopy(decoder).to(dtype) if dtype != torch.float32 else decoder
+        self.layout = torch.channels_last if dtype != torch.float32 else torch.contiguous_format
+        self.net = (copy.deepcopy(decoder).to(dtype).to(memory_format=self.layout) if dtype != torch.float32
+                    else decoder)
         C = decoder.layers
         self.C = C
         w = decoder.stem.weight.detach()  # (width, 2C + 3, 4, 4): nearest C, obs, dist, decoded C, likelihood
@@ -77,6 +80,7 @@ class FusedResidual:
             B, self.width, h, w)
         net = self.net
         x += net.goal(goals.clamp_min(0)).unsqueeze(-1).unsqueeze(-1)
+        x = x.contiguous(memory_format=self.layout)
         skip = net.enc(x)
         y = net.dec(skip + net.up(net.mid(net.down(skip))))
         head = net.head(F.gelu(y))  # (B, C * 16, h, w): channel c * 16 + i * 4 + j is sub-cell (i, j) of layer c

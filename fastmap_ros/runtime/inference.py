@@ -56,6 +56,7 @@ class FastMap:
         self.fused = True  # False: the reference path (the decoder's forward), for comparisons
         self._fused = (fused_residual.FusedResidual(self.context, self.table)
                        if self.context is not None and fused_residual.supports(self.context) else None)
+        self._fused_bf16 = None  # the same in bfloat16, made when the backend is torch-bf16
         requested = backend or os.environ.get(ENV_BACKEND) or 'torch'
         self._threads = int(threads or torch.get_num_threads())
         self.preparing = None  # the backend being prepared in the background, if any
@@ -177,6 +178,15 @@ class FastMap:
             return out, gl, own
         return out, gl
 
+    def _fused_path(self):
+        """The fused decoder of the backend of the moment: with torch-bf16 its convolutions are
+        bfloat16 too (eval's metrics stayed within 0.5 points of fp32, docs/EVALUATION.md)."""
+        if self.backend != 'torch-bf16':
+            return self._fused
+        if self._fused_bf16 is None:
+            self._fused_bf16 = fused_residual.FusedResidual(self.context, self.table, torch.bfloat16)
+        return self._fused_bf16
+
     @torch.no_grad()
     def fused_decode(self, layers, observed, goals, conditional: bool = True):
         """complete_windows' probabilities and goal likelihood (tensors, before the likelihood's
@@ -187,7 +197,7 @@ class FastMap:
         completed = torch.where(masked, probs.argmax(-1), own)
         gl = self._goal_likelihood(own, masked, probs, goals)
         goals = goals if conditional else torch.full_like(goals, -1)
-        out = self._fused(layers, observed, goals, completed, gl)
+        out = self._fused_path()(layers, observed, goals, completed, gl)
         return out, goal_output(self.context, out, gl, goals)
 
     @torch.no_grad()
