@@ -180,22 +180,24 @@ def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
     return onnx_backend.OrtRunner(paths[kind], threads, expect, per_window=kind in PER_WINDOW)
 
 
-def measure(runners: dict, n: int = GATE_WINDOWS, min_observed: float = 0.5, repeats: int = 3) -> dict:
+def measure(runners: dict, n: int = GATE_WINDOWS, min_observed: float = 0.5, repeats: int = 5) -> dict:
     """Gate and timing of each runner on gate_inputs(n) against runners['torch'].
-    -> {name: {'agreement': float, 'ms': best ms per window}}."""
+    -> {name: {'agreement': float, 'ms': best ms per window}}. The timed runs take turns (one of
+    each runner per round) and the best of each counts, so that a load that comes and goes during
+    the measurement weighs on every candidate alike."""
     layers, observed, goals = gate_inputs(n)
+    names = ['torch'] + [k for k in runners if k != 'torch']
     out, ref = {}, None
-    for name in ['torch'] + [k for k in runners if k != 'torch']:
-        run = runners[name]
-        _, masked, probs = run(layers, observed, goals, True, min_observed)  # also the warm-up
+    for name in names:
+        _, masked, probs = runners[name](layers, observed, goals, True, min_observed)  # also the warm-up
         if ref is None:
             ref = probs
-        best = float('inf')
-        for _ in range(repeats):
+        out[name] = {'agreement': agreement(ref, probs, masked), 'ms': float('inf')}
+    for _ in range(repeats):
+        for name in names:
             t = time.perf_counter()
-            run(layers, observed, goals, True, min_observed)
-            best = min(best, time.perf_counter() - t)
-        out[name] = {'agreement': agreement(ref, probs, masked), 'ms': 1000 * best / n}
+            runners[name](layers, observed, goals, True, min_observed)
+            out[name]['ms'] = min(out[name]['ms'], 1000 * (time.perf_counter() - t) / n)
     return out
 
 
