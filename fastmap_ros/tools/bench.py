@@ -17,7 +17,7 @@ import subprocess
 import sys
 import time
 
-BACKEND_ORDER = ('torch', 'onnx', 'onnx-int8', 'auto')
+BACKEND_ORDER = ('torch', 'torch-bf16', 'onnx', 'onnx-int8', 'auto')
 READY = 'FASTMAP_BENCH_READY'
 GOAL = 3  # couch: every timed window and map is conditioned on it
 
