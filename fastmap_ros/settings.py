@@ -12,6 +12,7 @@ OUTPUT_PREFIX = '/fastmap'
 BACKENDS = ('auto', 'torch', 'onnx', 'onnx-int8')
 INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = ('volatile', 'transient_local')
+GAIN_STATS = ('max', 'mean')
 
 
 @dataclass(frozen=True)
@@ -80,8 +81,12 @@ SETTINGS = (
             'Goal pose score: metres of path that a frontier with a certain goal within '
             'goal_gain_radius_m is worth.', lo=0.0, hi=100.0, runtime=True),
     Setting('goal_gain_radius_m', 1.5,
-            "Goal pose score: a frontier's gain is the highest goal likelihood among unobserved cells "
-            'within this distance.', lo=0.05, hi=10.0, runtime=True),
+            "Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells "
+            'within this distance (goal_gain_stat).', lo=0.05, hi=10.0, runtime=True),
+    Setting('goal_gain_stat', 'max',
+            "Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within "
+            'goal_gain_radius_m: max (the highest) or mean (their mean: likelihood mass, less swayed by '
+            'one likely cell).', choices=GAIN_STATS, runtime=True),
     Setting('goal_path_weight', 0.0,
             'Goal pose score: weight of the path length (over known and predicted free cells) from a '
             'frontier on to the most likely goal region, against the path from the robot (weight 1).',

@@ -157,6 +157,11 @@ def test_runtime_parameters(ros):
     assert node.set_parameters([Parameter('likelihood_smoothing', value=1.5)])[0].successful
     assert node.completer.smoothing == 1.5
     assert node.set_parameters([Parameter('likelihood_smoothing', value=0.0)])[0].successful
+    assert not node.set_parameters([Parameter('goal_gain_stat', value='median')])[0].successful
+    assert node.set_parameters([Parameter('goal_gain_stat', value='max')])[0].successful
+    assert node._weights.gain_stat == 'max'
+    assert node.set_parameters([Parameter('goal_gain_stat', value='mean')])[0].successful
+    assert node._weights.gain_stat == 'mean'
     # the default decoder is the shipped model's context decoder; false gives the paper's patch decoder
     assert node.completer.model.context is not None
     assert node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'context'

@@ -76,7 +76,7 @@ def test_unseen_goal_with_a_robot_goes_to_the_likely_end_of_the_frontier():
     assert far.pose.col == 14 and far.pose.row <= 11
     # without the onward path: the nearest frontier cell that has the region within goal_gain_radius_m
     local = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(15, 5),
-                      weights=ScoreWeights(goal_dist=0.0, radius_m=0.8))
+                      weights=ScoreWeights(goal_dist=0.0, radius_m=0.8, gain_stat='max'))
     assert local.pose.col == 14 and local.pose.row == 16 and local.pose.gain > 0.8
 
 
@@ -100,6 +100,21 @@ def test_ranking_prefers_a_near_high_gain_frontier_over_a_far_one():
     assert corridor(0.0, 1.0, robot_col=20).pose.col == 44
     # ... a faint one is not
     assert corridor(0.0, 0.1, robot_col=20).pose.col == 15
+
+
+def test_mean_gain_prefers_likelihood_mass_to_one_likely_cell():
+    labels = np.full((3, 60), FLOOR, np.int8)
+    observed = np.zeros(labels.shape, bool)
+    observed[:, 15:45] = True
+    likelihood = np.zeros(labels.shape, np.float32)
+    likelihood[1, 12] = 0.9  # left: one likely cell
+    likelihood[:, 45:] = 0.5  # right: a broad, less likely region
+    plans = {stat: plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(1, 30),
+                             weights=ScoreWeights(gain_m=5.0, radius_m=0.5, goal_dist=0.0, min_frontier=1,
+                                                  gain_stat=stat))
+             for stat in ('max', 'mean')}
+    assert plans['max'].pose.col == 15 and math.isclose(plans['max'].pose.gain, 0.9, abs_tol=1e-6)
+    assert plans['mean'].pose.col == 44 and math.isclose(plans['mean'].pose.gain, 0.5, abs_tol=1e-6)
 
 
 def test_no_free_path_no_goal_and_no_frontier():

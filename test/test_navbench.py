@@ -59,3 +59,15 @@ def test_picture_is_written(run, tmp_path):
     path = navbench.picture(runs, [world], [a.episode for a in runs['fbe']], str(tmp_path / 'nb.png'))
     with Image.open(path) as img:
         assert img.width > world.shape[1] and img.height > world.shape[0]
+
+
+def test_score_options_default_to_the_settings():
+    import argparse
+    from fastmap_ros import settings
+    from fastmap_ros.completion.goal_pose import ScoreWeights
+    ap = argparse.ArgumentParser()
+    settings.add_options(ap, ['goal_gain_m', 'goal_gain_radius_m', 'goal_gain_stat', 'goal_path_weight'])
+    assert navbench.goal_weights(ap.parse_args([])) == ScoreWeights()
+    assert navbench.goal_weights(ap.parse_args(['--goal-gain-stat', 'max'])).gain_stat == 'max'
+    with pytest.raises(SystemExit):
+        navbench.main(['--goal-gain-stat', 'median'])

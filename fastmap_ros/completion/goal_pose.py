@@ -35,10 +35,11 @@ _STEPS = ((0, 1, 1.0), (1, 0, 1.0), (1, 1, SQRT2), (1, -1, SQRT2))  # one direct
 
 @dataclass(frozen=True)
 class ScoreWeights:
-    # defaults: fastmap_ros.settings (goal_gain_m, goal_gain_radius_m, goal_path_weight)
+    # defaults: fastmap_ros.settings (goal_gain_m, goal_gain_radius_m, goal_path_weight, goal_gain_stat)
     gain_m: float = settings.default('goal_gain_m')  # metres of path a gain of 1 is worth; 0: nearest frontier
     radius_m: float = settings.default('goal_gain_radius_m')  # a frontier's gain: unobserved cells this near
     goal_dist: float = settings.default('goal_path_weight')  # weight of the path on to the likely goal region
+    gain_stat: str = settings.default('goal_gain_stat')  # 'max' or 'mean' likelihood of the unobserved cells near
     approach_m: float = 0.5  # a seen goal: the pose lies within this distance of it
     min_frontier: int = 3  # frontiers of fewer cells are ignored
     max_candidates: int = 20  # ranked candidates returned
@@ -206,6 +207,19 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
                            resolution, weights)
 
 
+def _gain(unseen, unobserved, radius: int, stat: str) -> np.ndarray:
+    """Each cell's gain: the highest ('max') or the mean ('mean') goal likelihood of the unobserved
+    cells in the (2 radius + 1)-cell square around it; 0 where there are none."""
+    size = 2 * radius + 1
+    if stat == 'max':
+        return ndimage.maximum_filter(unseen, size=size, mode='constant')
+    if stat != 'mean':
+        raise ValueError(f"gain_stat must be 'max' or 'mean', not {stat!r}")
+    total = ndimage.uniform_filter(unseen, size=size, mode='constant')
+    share = ndimage.uniform_filter(unobserved.astype(np.float32), size=size, mode='constant')
+    return np.where(share > 1e-6, total / np.maximum(share, 1e-6), 0.0).astype(np.float32)
+
+
 def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weights) -> GoalPlan:
     """dist: path length (cells) from the robot (None: no robot); onward: from the most likely goal
     region (0: none)."""
@@ -215,7 +229,7 @@ def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weight
         return GoalPlan()
     radius = max(1, int(round(weights.radius_m / resolution)))
     unseen = np.where(observed, 0.0, likelihood).astype(np.float32)
-    gain = ndimage.maximum_filter(unseen, size=2 * radius + 1, mode='constant')
+    gain = _gain(unseen, ~observed, radius, weights.gain_stat)
     dist_m = (dist if dist is not None else np.zeros(free.shape)) * resolution
     ys, xs = np.nonzero(front)
     onward_m = onward[ys, xs] * resolution

@@ -60,7 +60,8 @@ WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) 
 ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
 MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
-WEIGHTS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist'}
+WEIGHTS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist',
+           'goal_gain_stat': 'gain_stat'}
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 
@@ -208,7 +209,7 @@ class CompleterNode(Node):
         if p['publish_images']:
             for name in (COMPLETED_MAP, 'goal_likelihood'):
                 self._guidance[f'{name}/image'] = self.create_publisher(Image, self._out(f'{name}/image'), OUTPUT_QOS)
-        self._weights = ScoreWeights(p['goal_gain_m'], p['goal_gain_radius_m'], p['goal_path_weight'])
+        self._weights = ScoreWeights(**{field: p[name] for name, field in WEIGHTS.items()})
         self._robot = None  # (frame_id, x, y) of the latest robot pose
         self.create_subscription(PoseStamped, p['robot_pose_topic'], self._on_robot_pose, 10)
 
@@ -299,6 +300,7 @@ class CompleterNode(Node):
                 elif param.name == 'context_decoder':
                     self.completer.model.use_context = bool(param.value)
                 elif param.name in WEIGHTS:
+                    settings.BY_NAME[param.name].check(param.value)  # the choices of goal_gain_stat
                     self._weights = dataclasses.replace(self._weights, **{WEIGHTS[param.name]: param.value})
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))

@@ -343,11 +343,12 @@ def main(argv=None):
     ap.add_argument('--picture', default='navbench.png', help='PNG of the first episodes (default navbench.png)')
     ap.add_argument('--no-progress', action='store_true')
     settings.add_options(ap, ['model_path', 'threads', 'backend', 'context_decoder', 'window_overlap',
-                              'likelihood_smoothing', 'goal_gain_m', 'goal_gain_radius_m', 'goal_path_weight'],
+                              'likelihood_smoothing', 'goal_gain_m', 'goal_gain_radius_m', 'goal_gain_stat',
+                              'goal_path_weight'],
                          model_path={'help': 'model .safetensors (default: the shipped one)'})
     args = ap.parse_args(argv)
     settings.check_args(ap, args, ['threads', 'window_overlap', 'likelihood_smoothing', 'goal_gain_m',
-                                   'goal_gain_radius_m', 'goal_path_weight'])
+                                   'goal_gain_radius_m', 'goal_gain_stat', 'goal_path_weight'])
     policies = [p.strip() for p in args.policies.split(',') if p.strip()]
     if set(policies) - set(POLICIES):
         ap.error(f'--policies: one or more of {", ".join(POLICIES)}')
@@ -364,7 +365,8 @@ def main(argv=None):
     results, runs, seconds = benchmark(worlds, episodes, policies, completer, weights, args.context_cells,
                                        not args.no_progress)
     print(f'{args.dataset} {args.split}: {len(episodes)} episodes on {len(worlds)} maps, seed {args.seed}; '
-          f'gain_m={weights.gain_m} radius_m={weights.radius_m} goal_dist={weights.goal_dist} '
+          f'gain_m={weights.gain_m} radius_m={weights.radius_m} gain_stat={weights.gain_stat} '
+          f'goal_dist={weights.goal_dist} '
           f'smoothing={args.likelihood_smoothing} context={args.context_cells or "whole map"}')
     print(table(results))
     print('seconds: ' + ', '.join(f'{p} {s:.0f}' for p, s in seconds.items())
@@ -375,4 +377,5 @@ def main(argv=None):
 
 
 def goal_weights(args) -> ScoreWeights:
-    return ScoreWeights(gain_m=args.goal_gain_m, radius_m=args.goal_gain_radius_m, goal_dist=args.goal_path_weight)
+    return ScoreWeights(gain_m=args.goal_gain_m, radius_m=args.goal_gain_radius_m, goal_dist=args.goal_path_weight,
+                        gain_stat=args.goal_gain_stat)
