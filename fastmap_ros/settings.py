@@ -77,13 +77,13 @@ SETTINGS = (
     Setting('robot_pose_topic', '/fastmap/robot_pose',
             'Optional geometry_msgs/PoseStamped of the robot in the map frame; goal poses are ranked by '
             'path length from it (without it: from the most likely goal region).', node_only=True),
-    Setting('goal_gain_m', 5.0,
+    Setting('goal_gain_m', 20.0,
             'Goal pose score: metres of path that a frontier with a certain goal within '
             'goal_gain_radius_m is worth.', lo=0.0, hi=100.0, runtime=True),
-    Setting('goal_gain_radius_m', 1.5,
+    Setting('goal_gain_radius_m', 2.5,
             "Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells "
             'within this distance (goal_gain_stat).', lo=0.05, hi=10.0, runtime=True),
-    Setting('goal_gain_stat', 'max',
+    Setting('goal_gain_stat', 'mean',
             "Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within "
             'goal_gain_radius_m: max (the highest) or mean (their mean: likelihood mass, less swayed by '
             'one likely cell).', choices=GAIN_STATS, runtime=True),

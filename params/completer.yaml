@@ -52,14 +52,14 @@ completer:
     robot_pose_topic: "/fastmap/robot_pose"
     # Goal pose score: metres of path that a frontier with a certain goal within goal_gain_radius_m is
     # worth. Range 0.0..100.0. Settable at runtime.
-    goal_gain_m: 5.0
+    goal_gain_m: 20.0
     # Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells within
     # this distance (goal_gain_stat). Range 0.05..10.0. Settable at runtime.
-    goal_gain_radius_m: 1.5
+    goal_gain_radius_m: 2.5
     # Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within
     # goal_gain_radius_m: max (the highest) or mean (their mean: likelihood mass, less swayed by one
     # likely cell). One of: max, mean. Settable at runtime.
-    goal_gain_stat: "max"
+    goal_gain_stat: "mean"
     # Goal pose score: weight of the path length (over known and predicted free cells) from a frontier
     # on to the most likely goal region, against the path from the robot (weight 1). Range 0.0..10.0.
     # Settable at runtime.
