@@ -158,12 +158,49 @@ class CompleterNode(Node):
         super().__init__(node_name, **kwargs)
         p = self._declare_startup_parameters()
         self._owns_model = model is None
-        self.completer = MapCompleter(
+        self.completer = self._start_worker(lambda: MapCompleter(
             model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
             use_context=p['context_decoder'], overlap=p['window_overlap'],
             smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
             max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
-            on_backend=self._on_backend)
+            on_backend=self._on_backend))
+        try:
+            self._set_up(p)
+        except BaseException:
+            self._abandon.set()  # the worker thread ends without serving
+            self._go.set()
+            raise
+        self._go.set()
+
+    def _start_worker(self, build):
+        """Start the worker thread, build the completer in it (build()) and return it; the worker
+        then waits for self._go before it serves maps. Why there: OpenMP keeps a thread team for each
+        thread that ran parallel work, and once the main thread had one (from loading the model),
+        every model call in the worker ran about 2x slower on 2 cores (docs/BENCHMARKS.md). So all
+        of torch's multi-threaded work happens in this one thread, loading included."""
+        built, ready = {}, threading.Event()
+        self._go, self._abandon = threading.Event(), threading.Event()
+
+        def run():
+            try:
+                built['completer'] = build()
+            except BaseException as e:  # noqa: BLE001 - re-raised in the constructor
+                built['error'] = e
+                return
+            finally:
+                ready.set()
+            self._go.wait()
+            if not self._abandon.is_set():
+                self._work()
+
+        self._worker = threading.Thread(target=run, name='fastmap_worker', daemon=True)
+        self._worker.start()
+        ready.wait()
+        if 'error' in built:
+            raise built['error']
+        return built['completer']
+
+    def _set_up(self, p):
         model = self.completer.model
         model.use_context = p['context_decoder']
         names = self.declare_parameter(
@@ -238,8 +275,6 @@ class CompleterNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._layers_pub.publish(String(data=json.dumps(layers_description(self.layer_names))))
-        self._worker = threading.Thread(target=self._work, name='fastmap_worker', daemon=True)
-        self._worker.start()
         inputs_text = (p['input_topic'] if self.input_format == 'labels'
                        else f'{p["input_topic"]}/<layer> ({len(self._input_topics)} layer grids)')
         outputs = ', '.join([self._out(COMPLETED_MAP), self._out('goal_likelihood')]

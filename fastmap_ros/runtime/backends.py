@@ -125,14 +125,15 @@ class Bf16Runner:
     bfloat16 rounding can follow)."""
 
     def __init__(self, model):
-        import copy
-        import torch
         self.model = model
-        self.transformer = copy.deepcopy(model.transformer).to(torch.bfloat16).eval()
+        self.transformer = None  # converted on the first call, in the thread that runs the model
 
     def __call__(self, layers, observed, goals, conditional, min_observed):
+        import copy
         import torch
         m = self.model
+        if self.transformer is None:
+            self.transformer = copy.deepcopy(m.transformer).to(torch.bfloat16).eval()
         with torch.no_grad():
             tokens, masked = m.tokens_in(torch.as_tensor(layers), torch.as_tensor(observed))
             goals = torch.as_tensor(goals)
