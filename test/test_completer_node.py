@@ -507,3 +507,54 @@ def wait_stderr(capfd, text, timeout=TIMEOUT):
         time.sleep(0.05)
         err += capfd.readouterr().err
     return err
+
+
+def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch):
+    """All multi-threaded torch work in one thread (see CompleterNode._start_worker): the completer
+    is built in the worker thread, the maps are completed there, and a build that fails raises in
+    the constructor without leaving the thread behind."""
+    from model_fixtures import make_tiny_model
+    import fastmap_ros.ros.completer_node as completer_node
+    path = make_tiny_model(tmp_path / 'tiny.safetensors')
+    threads = {}
+
+    class Recording(MapCompleter):
+        def __init__(self, *args, **kwargs):
+            threads['built'] = threading.current_thread()
+            super().__init__(*args, **kwargs)
+
+        def complete_label_msg(self, *args, **kwargs):
+            threads['ran'] = threading.current_thread()
+            return super().complete_label_msg(*args, **kwargs)
+
+    monkeypatch.setattr(completer_node, 'MapCompleter', Recording)
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        overrides = [Parameter('model_path', value=path), Parameter('backend', value='torch'),
+                     Parameter('threads', value=1), Parameter('output_prefix', value='/fastmap_thread')]
+        node = CompleterNode('completer_thread', context=context, parameter_overrides=overrides)
+        executor = make_executor(context)
+        executor.add_node(node)
+        client = Node('fastmap_thread_client', context=context)
+        executor.add_node(client)
+        spin = threading.Thread(target=executor.spin, daemon=True)
+        spin.start()
+        try:
+            assert threads['built'] is node._worker and node._worker is not threading.main_thread()
+            _, labels, masks = explore_sequence(2, 64, 64)
+            outs = BagPlayer(client, node, TIMEOUT).publish_maps(
+                {'/fastmap/semantic_map': label_grid(partial_labels(labels, masks[1]), (5, 0))})
+            assert set(outs) == {'completed_map', 'goal_likelihood'}
+            assert threads['ran'] is node._worker
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+        before = set(threading.enumerate())
+        with pytest.raises(ValueError, match='layer_names'):
+            CompleterNode('completer_bad', context=context, parameter_overrides=overrides + [
+                Parameter('layer_names', value=['a', 'b'])])
+        time.sleep(0.2)
+        assert not [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
+    finally:
+        rclpy.try_shutdown(context=context)
