@@ -9,7 +9,8 @@ plan every 2 m (or sooner when its path turns out blocked). Policies, on the sam
 - fastmap: fastmap_ros.completion.goal_pose.plan_goal (the node's goal pose) on
   MapCompleter's completion of the agent's map (path over known and predicted free cells), model calls batched
   across episodes;
-- oracle: the same plan_goal on the true map and the true goal cells (goal_path_weight at least 1).
+- oracle: the same plan_goal on the true map and the true goal cells, with weights of its own
+  (ORACLE_WEIGHTS), so that the reference does not move when the score settings are tuned.
 
 Success: standing within 1 m of any cell of the goal category. Metrics as in Habitat: SR (success
 rate), SPL (success weighted by shortest-path length over the path taken), DTS (geodesic distance
@@ -38,6 +39,8 @@ MIN_START_M, MAX_START_M = 2.0, 30.0
 GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
 MIN_GOAL_CELLS = 10
 POLICIES = ('fbe', 'fastmap', 'oracle')
+# the oracle's score: the path on to the true goal counted in full, the gain as before the score tuning
+ORACLE_WEIGHTS = ScoreWeights(gain_m=5.0, radius_m=1.5, goal_dist=1.0, gain_stat='max')
 DATA = '../shared/data/{dataset}/train_maps.npz'
 PATH_RGB = {'fbe': (30, 90, 255), 'fastmap': (230, 20, 20), 'oracle': (0, 160, 0)}
 NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
@@ -228,7 +231,7 @@ def _plans(policy, agents, completer, weights, context):
             labels, likelihood, w = a.partial_labels(), np.zeros(a.world.shape, np.float32), \
                 replace(weights, gain_m=0.0, goal_dist=0.0)
         else:  # oracle: the exact path on to the goal is worth taking into account
-            labels, w = a.world.labels, replace(weights, goal_dist=max(weights.goal_dist, 1.0))
+            labels, w = a.world.labels, ORACLE_WEIGHTS
             likelihood = a.world.goal_cells(a.episode.goal).astype(np.float32)
         out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w))
     return out
