@@ -19,7 +19,7 @@ towards +row) facing the expected goal.
 The node (fastmap_ros.ros) and `python -m fastmap_ros navbench` both plan through plan_goal().
 """
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy import ndimage
@@ -43,6 +43,15 @@ class ScoreWeights:
     approach_m: float = 0.5  # a seen goal: the pose lies within this distance of it
     min_frontier: int = 3  # frontiers of fewer cells are ignored
     max_candidates: int = 20  # ranked candidates returned
+
+    def with_settings(self, values: dict) -> 'ScoreWeights':
+        """These weights with the score settings among values (setting name -> value) applied."""
+        return replace(self, **{f: values[name] for name, f in SETTING_FIELDS.items() if name in values})
+
+
+# the settings (fastmap_ros.settings) the score reads, and the ScoreWeights field each one sets
+SETTING_FIELDS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist',
+                  'goal_gain_stat': 'gain_stat'}
 
 
 @dataclass

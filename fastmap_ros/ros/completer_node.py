@@ -49,7 +49,7 @@ from msg_adapters import MapFormatError
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb, percent_to_rgb
 from fastmap_ros.completion.completer import MapCompleter
-from fastmap_ros.completion.goal_pose import cell_to_world, plan_for_result, ScoreWeights
+from fastmap_ros.completion.goal_pose import cell_to_world, plan_for_result, ScoreWeights, SETTING_FIELDS
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
 from fastmap_ros.completion.layer_sets import LayerSets
 from fastmap_ros.completion.topics import COMPLETED_MAP, layer_topic_name, layer_topics, layers_description
@@ -60,8 +60,6 @@ WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) 
 ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
 MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
-WEIGHTS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist',
-           'goal_gain_stat': 'gain_stat'}
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 
@@ -246,7 +244,7 @@ class CompleterNode(Node):
         if p['publish_images']:
             for name in (COMPLETED_MAP, 'goal_likelihood'):
                 self._guidance[f'{name}/image'] = self.create_publisher(Image, self._out(f'{name}/image'), OUTPUT_QOS)
-        self._weights = ScoreWeights(**{field: p[name] for name, field in WEIGHTS.items()})
+        self._weights = ScoreWeights().with_settings(p)
         self._robot = None  # (frame_id, x, y) of the latest robot pose
         self.create_subscription(PoseStamped, p['robot_pose_topic'], self._on_robot_pose, 10)
 
@@ -334,9 +332,9 @@ class CompleterNode(Node):
                     self.completer.smoothing = param.value
                 elif param.name == 'context_decoder':
                     self.completer.model.use_context = bool(param.value)
-                elif param.name in WEIGHTS:
+                elif param.name in SETTING_FIELDS:
                     settings.BY_NAME[param.name].check(param.value)  # the choices of goal_gain_stat
-                    self._weights = dataclasses.replace(self._weights, **{WEIGHTS[param.name]: param.value})
+                    self._weights = self._weights.with_settings({param.name: param.value})
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)

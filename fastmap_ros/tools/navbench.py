@@ -380,5 +380,4 @@ def main(argv=None):
 
 
 def goal_weights(args) -> ScoreWeights:
-    return ScoreWeights(gain_m=args.goal_gain_m, radius_m=args.goal_gain_radius_m, goal_dist=args.goal_path_weight,
-                        gain_stat=args.goal_gain_stat)
+    return ScoreWeights().with_settings(vars(args))
