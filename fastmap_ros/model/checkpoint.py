@@ -48,7 +48,13 @@ def save_model(path: str, cfg: dict, tokenizer, transformer: MaskTransformer, in
         parts['context'] = context
     tensors = {f'{name}.{k}': v.detach().contiguous()
                for name, module in parts.items() for k, v in module.state_dict().items()}
-    meta = {'config': json.dumps(cfg), 'info': json.dumps(info or {}), 'format': 'fastmap/1'}
+    write_model_file(path, tensors, 'fastmap/1', cfg, info)
+
+
+def write_model_file(path: str, tensors: dict, fmt: str, cfg: dict, info: dict = None):
+    """One safetensors file with its config, info and format name as metadata, written whole or not
+    at all (a temporary file, then renamed)."""
+    meta = {'config': json.dumps(cfg), 'info': json.dumps(info or {}), 'format': fmt}
     tmp = path + '.tmp'
     save_file(tensors, tmp, metadata=meta)
     os.replace(tmp, path)

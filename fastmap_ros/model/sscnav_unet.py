@@ -12,9 +12,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 from safetensors import safe_open
-from safetensors.torch import save_file
 
-from fastmap_ros.model.checkpoint import WEIGHTS_DIR
+from fastmap_ros.model.checkpoint import WEIGHTS_DIR, write_model_file
 from fastmap_ros.model.layers import NUM_LAYERS
 from fastmap_ros.model.tokenizer import ResBlock
 
@@ -74,10 +73,8 @@ class SSCNavUNet(nn.Module):
 
 def save_unet(path: str, module: SSCNavUNet, cfg: dict, info: dict = None):
     """cfg: the keyword arguments of SSCNavUNet (the config's `sscnav_unet`)."""
-    tensors = {k: v.detach().float().contiguous() for k, v in module.state_dict().items()}
-    meta = {'format': FORMAT, 'config': json.dumps(cfg), 'info': json.dumps(info or {})}
-    save_file(tensors, path + '.tmp', metadata=meta)
-    os.replace(path + '.tmp', path)
+    write_model_file(path, {k: v.detach().float().contiguous() for k, v in module.state_dict().items()},
+                     FORMAT, cfg, info)
 
 
 def load_unet(path: str = SSCNAV_MODEL):
