@@ -191,7 +191,7 @@ class FastMap:
     def fused_decode(self, layers, observed, goals, conditional: bool = True):
         """complete_windows' probabilities and goal likelihood (tensors, before the likelihood's
         paste-back) through the residual decoder's fused path; None where it does not apply."""
-        if self._fused is None or not self.use_context or self.decode != 'argmax':
+        if not self.fused or self._fused is None or not self.use_context or self.decode != 'argmax':
             return None
         own, masked, probs = self._token_step(layers, observed, goals, conditional)
         completed = torch.where(masked, probs.argmax(-1), own)
@@ -221,17 +221,17 @@ class FastMap:
         observed = torch.as_tensor(np.asarray(observed, dtype=bool))
         goals = torch.as_tensor(np.asarray(goals, dtype=np.int64)).reshape(-1)
         B = layers.shape[0]
-        fused = self.fused_decode(layers, observed, goals, conditional) if self.fused else None
-        if fused is not None:
+        fused = self.fused_decode(layers, observed, goals, conditional)
+        if fused is not None:  # observed cells already pasted back
             out, gl = fused
-        elif self.context_active:
-            logits, gl = self.context_logits(layers, observed, goals, conditional)
-            out = torch.sigmoid(logits)
-            gl = goal_output(self.context, out, gl, goals if conditional else torch.full_like(goals, -1))
         else:
-            out, gl = self.patch_decode(layers, observed, goals, conditional)
-        if fused is None:  # paste-back (the fused path has done it): observed cells are the input
-            out = torch.where(observed.unsqueeze(1), layers, out)
+            if self.context_active:
+                logits, gl = self.context_logits(layers, observed, goals, conditional)
+                out = torch.sigmoid(logits)
+                gl = goal_output(self.context, out, gl, goals if conditional else torch.full_like(goals, -1))
+            else:
+                out, gl = self.patch_decode(layers, observed, goals, conditional)
+            out = torch.where(observed.unsqueeze(1), layers, out)  # paste-back: observed cells are the input
         g = goals.clamp_min(1)
         goal_layer = layers[torch.arange(B), g]
         gl = torch.where(observed, goal_layer * (goals >= 1).view(B, 1, 1), gl)
