@@ -7,7 +7,7 @@ import os
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
-from fastmap_ros.model.config import DEFAULTS, _merge
+from fastmap_ros.model.config import build_kind, DEFAULTS, _merge
 from fastmap_ros.model.context_decoder import build_context_decoder, ContextDecoder
 from fastmap_ros.model.layers import NUM_LAYERS
 from fastmap_ros.model.tokenizer import BitVAE
@@ -25,13 +25,7 @@ class ModelFileError(RuntimeError):
 
 def build_tokenizer(cfg: dict):
     """The BitVAE, or with `tokenizer: {kind: vq}` the VQ-VAE of the FastMap-VQVAE comparison."""
-    kw = dict(cfg['tokenizer'])
-    kind = kw.pop('kind', 'bitvae')
-    if kind == 'vq':
-        return VQVAE(**kw)
-    if kind != 'bitvae':
-        raise ValueError(f'tokenizer kind must be bitvae or vq, not {kind!r}')
-    return BitVAE(**kw)
+    return build_kind(cfg['tokenizer'], {'bitvae': BitVAE, 'vq': VQVAE}, 'bitvae', 'tokenizer')
 
 
 def build_transformer(cfg: dict) -> MaskTransformer:

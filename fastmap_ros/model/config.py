@@ -37,3 +37,13 @@ def load_config(path: str) -> dict:
     base = cfg.pop('base', None)
     under = load_config(os.path.join(os.path.dirname(os.path.abspath(path)), base)) if base else DEFAULTS
     return _merge(under, cfg)
+
+
+def build_kind(section: dict, kinds: dict, default: str, what: str):
+    """The module a config section names by its `kind` (default when it has none), built from the
+    rest of the section; kinds: kind -> class."""
+    kw = dict(section)
+    kind = kw.pop('kind', default)
+    if kind not in kinds:
+        raise ValueError(f'{what} kind must be {" or ".join(kinds)}, not {kind!r}')
+    return kinds[kind](**kw)

@@ -9,6 +9,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from fastmap_ros.model.config import build_kind
 from fastmap_ros.model.layers import NUM_LAYERS
 from fastmap_ros.model.tokenizer import ResBlock
 
@@ -212,10 +213,4 @@ class ResidualDecoder(nn.Module):
 def build_context_decoder(kw: dict):
     """The decoder a model file's `context_decoder` config names: kind 'residual' (ResidualDecoder)
     or, without a kind, the ContextDecoder."""
-    kw = dict(kw)
-    kind = kw.pop('kind', 'context')
-    if kind == 'residual':
-        return ResidualDecoder(**kw)
-    if kind != 'context':
-        raise ValueError(f'context_decoder kind must be context or residual, not {kind!r}')
-    return ContextDecoder(**kw)
+    return build_kind(kw, {'context': ContextDecoder, 'residual': ResidualDecoder}, 'context', 'context_decoder')
