@@ -1,6 +1,7 @@
 import numpy as np
+from scipy import ndimage
 
-from fastmap_ros.training.masking import draw_goal, make_mask, mask_ratio, pick_goal
+from fastmap_ros.training.masking import draw_goal, make_explore_mask, make_mask, mask_ratio, pick_goal
 
 
 def test_schedule_two_phases():
@@ -56,3 +57,28 @@ def test_draw_goal_chooses_unconditional_object_aware_or_random_masks():
         assert goal in (2, 4) and mask_goal == goal
         goal, mask_goal = draw_goal(counts, rng, p_object=0.0, p_uncond=0.0)
         assert goal in (2, 4) and mask_goal == -1
+
+
+def test_explore_mask_is_one_seen_blob_of_floor_and_hides_the_goal():
+    rng = np.random.default_rng(0)
+    side = 14
+    presence = np.zeros((side * side, 16), dtype=bool)
+    grid = np.zeros((side, side), dtype=bool)
+    grid[2:12, 1:13] = True  # floor patches; the rest of the window holds nothing
+    presence[:, 0] = grid.reshape(-1)
+    presence[side * 5 + 6, 3] = presence[side * 5 + 7, 3] = True  # the goal (layer 3) in two floor patches
+    sizes = []
+    for _ in range(50):
+        mask = make_explore_mask(presence, 3, rng)
+        seen = ~mask
+        assert not seen[presence[:, 3]].any()  # the goal is never observed
+        seen_floor = (seen & presence[:, 0] & ~presence[:, 3]).reshape(side, side)
+        labels, count = ndimage.label(seen_floor)  # 4-connected
+        assert count == 1
+        # what is seen beyond the floor blob borders it (walls and objects in view)
+        ring = ndimage.binary_dilation(seen_floor) & ~seen_floor
+        assert not (seen.reshape(side, side) & ~seen_floor & ~ring).any()
+        sizes.append(int(seen_floor.sum()))
+    assert min(sizes) < 10 < max(sizes)  # drawn towards small blobs, some large
+    assert np.median(sizes) < 0.5 * grid.sum()
+    assert make_explore_mask(np.zeros((side * side, 16), dtype=bool), -1, rng).all()  # no floor: all masked

@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 import torch
 
-from fastmap_ros.model.checkpoint import load_model
+from fastmap_ros.model.checkpoint import (build_tokenizer, build_transformer, load_context_decoder, load_model,
+                                          save_model)
+from fastmap_ros.model.config import load_config
+from fastmap_ros.model.context_decoder import build_context_decoder
 from fastmap_ros.model.synthetic_maps import synthetic_house
 from fastmap_ros.training.train import main as train_main
 
@@ -71,3 +74,29 @@ def test_fine_tune_from_a_model_file_keeps_its_tokenizer_and_snapshots(tmp_path)
     with pytest.raises(SystemExit, match='transformer'):
         train_main(['--config', str(tmp_path / 'other.yaml'), '--run-dir', str(tmp_path / 'x'),
                     '--stage', 'transformer', '--init', str(start)] + common)
+
+
+def test_fine_tune_keeps_the_init_files_decoder_and_its_offsets(tmp_path):
+    """--stage transformer --init MODEL with a context decoder: the new model files (snapshots and
+    the last) carry that decoder and its config (calibrated offsets) unchanged, with the new
+    transformer; exploration masks (train.transformer.p_explore_mask) are drawn on the way."""
+    _write_floors(tmp_path)
+    cfg = load_config(str(tmp_path / 'tiny.yaml'))
+    cfg['context_decoder'] = {'kind': 'residual', 'width': 8, 'deep': 8, 'blocks': 1,
+                              'offsets': [0.25] * 16, 'goal_offsets': [-0.5] * 16}
+    torch.manual_seed(0)
+    decoder = build_context_decoder(cfg['context_decoder'])
+    start = tmp_path / 'start.safetensors'
+    save_model(str(start), cfg, build_tokenizer(cfg), build_transformer(cfg), {'variant': 'objmask'}, context=decoder)
+    (tmp_path / 'tune.yaml').write_text('base: tiny.yaml\ntrain:\n  transformer: {steps: 2, snapshots: true, '
+                                        'p_explore_mask: 0.5}\n')
+    train_main(['--config', str(tmp_path / 'tune.yaml'), '--run-dir', str(tmp_path / 'tune'), '--maps',
+                str(tmp_path / 'maps.npz'), '--threads', '1', '--stage', 'transformer', '--init', str(start)])
+    for name in ('fastmap_objmask.safetensors', 'fastmap_objmask_step2.safetensors'):
+        path = str(tmp_path / 'tune' / name)
+        new_cfg, _, transformer, _ = load_model(path)
+        assert new_cfg['context_decoder'] == cfg['context_decoder']
+        kept = load_context_decoder(path, new_cfg)
+        assert all(torch.equal(a, b) for a, b in zip(decoder.state_dict().values(), kept.state_dict().values()))
+        assert not all(torch.equal(a, b) for a, b in zip(load_model(str(start))[2].state_dict().values(),
+                                                         transformer.state_dict().values()))

@@ -1,4 +1,4 @@
-"""Training masks: the paper's two-phase ratio schedule and object-aware patch masking."""
+"""Training masks: the paper's two-phase ratio schedule, object-aware patch masking, and exploration masks."""
 import math
 
 import numpy as np
@@ -28,6 +28,44 @@ def make_mask(presence: np.ndarray, ratio: float, goal: int, rng: np.random.Gene
     if missing > 0:
         free = np.flatnonzero(~mask)
         mask[rng.choice(free, size=missing, replace=False)] = True
+    return mask
+
+
+def make_explore_mask(presence: np.ndarray, goal: int, rng: np.random.Generator,
+                      max_share: float = 0.8) -> np.ndarray:
+    """Patch mask (P,) bool of a robot that has explored part of the window and not yet seen the goal:
+    a 4-connected region of floor patches grown in random order from a random floor patch (its size
+    drawn towards small ones, up to max_share of them) and the patches bordering it (the walls and
+    objects it saw) are observed, the rest is masked; patches holding `goal` (if goal >= 1) are never
+    observed. This is what the model
+    meets on a robot (one seen blob, everything beyond it unknown), which random patches are not."""
+    num = presence.shape[0]
+    side = int(round(num ** 0.5))
+    mask = np.ones(num, dtype=bool)
+    hidden = presence[:, goal] if goal >= 1 else np.zeros(num, dtype=bool)
+    floor = np.flatnonzero(presence[:, 0] & ~hidden)
+    if not len(floor):
+        return mask
+    size = 1 + int(rng.random() ** 2 * max_share * len(floor))  # a robot has mostly seen little of a window
+    seen, grow = set(), [int(rng.choice(floor))]
+    while grow and len(seen) < size:
+        i = grow.pop(int(rng.integers(len(grow))))
+        if i in seen:
+            continue
+        seen.add(i)
+        r, c = divmod(i, side)
+        grow += [n for n in (i - side if r else -1, i + side if r < side - 1 else -1,
+                             i - 1 if c else -1, i + 1 if c < side - 1 else -1)
+                 if n >= 0 and n not in seen and presence[n, 0] and not hidden[n]]
+    region = np.zeros(num, dtype=bool)
+    region[list(seen)] = True
+    grid = region.reshape(side, side)
+    border = np.zeros_like(grid)
+    border[1:] |= grid[:-1]
+    border[:-1] |= grid[1:]
+    border[:, 1:] |= grid[:, :-1]
+    border[:, :-1] |= grid[:, 1:]
+    mask[(region | border.reshape(-1)) & ~hidden] = False
     return mask
 
 

@@ -16,7 +16,8 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from fastmap_ros.runtime.nearest import nearest_fill
-from fastmap_ros.model.checkpoint import build_tokenizer, build_transformer, load_model, save_model
+from fastmap_ros.model.checkpoint import (build_tokenizer, build_transformer, load_context_decoder, load_model,
+                                          save_model)
 from fastmap_ros.model.config import load_config
 from fastmap_ros.model.context_decoder import masked_loss
 from fastmap_ros.training.data import (load_floors, objmask50_cases, patch_mask_to_cells, patch_presence,
@@ -25,7 +26,7 @@ from fastmap_ros.model.layers import LAYER_NAMES, NUM_LAYERS
 from fastmap_ros.training import distributed
 from fastmap_ros.training.decoder_train import decoder_setup, decoder_step, save_decoder_snapshot
 from fastmap_ros.training.distributed import Ranks
-from fastmap_ros.training.masking import draw_goal, make_mask, mask_ratio
+from fastmap_ros.training.masking import draw_goal, make_explore_mask, make_mask, mask_ratio
 from fastmap_ros.model.tokenizer import binarize, bits_to_index, code_entropy_loss, map_to_patches, reconstruction_loss
 from fastmap_ros.model.vq_tokenizer import VQVAE
 
@@ -178,14 +179,18 @@ def build_token_dataset(tokenizer, floors, count, seed, path):
     return data
 
 
-def transformer_batch(data, idx, ratio, rng, p_object, p_uncond, mask_index):
-    """Inputs, targets and loss mask for one step. Returns (tokens_in, goal, target, masked)."""
+def transformer_batch(data, idx, ratio, rng, p_object, p_uncond, mask_index, p_explore=0.0):
+    """Inputs, targets and loss mask for one step; a p_explore share of the cases gets an
+    exploration mask (the goal unseen) instead. Returns (tokens_in, goal, target, masked)."""
     tokens = data['tokens'][idx].astype(np.int64)
     goals = np.full(len(idx), -1, dtype=np.int64)
     masks = np.zeros(tokens.shape, dtype=bool)
     for r, i in enumerate(idx):
         goal, mask_goal = draw_goal(data['counts'][i], rng, p_object, p_uncond)
-        masks[r] = make_mask(data['presence'][i], ratio, mask_goal, rng)
+        if p_explore > 0 and rng.random() < p_explore:
+            masks[r] = make_explore_mask(data['presence'][i], goal, rng)
+        else:
+            masks[r] = make_mask(data['presence'][i], ratio, mask_goal, rng)
         goals[r] = goal
     tokens_in = np.where(masks, mask_index, tokens)
     return (torch.from_numpy(tokens_in), torch.from_numpy(goals), torch.from_numpy(tokens),
@@ -206,9 +211,10 @@ def masked_accuracy(model, data, seed=0, ratio=0.5, batch=64):
     return right / max(1, total)
 
 
-def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenizer=None, ranks=None):
+def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenizer=None, ranks=None, context=None):
     """init: a transformer to start from (fine-tuning) when the run has no checkpoint yet;
-    tokenizer: saved with the per-checkpoint model files (train.transformer.snapshots); ranks: the
+    tokenizer (and context, a context decoder, with cfg['context_decoder']): saved with the
+    per-checkpoint model files (train.transformer.snapshots); ranks: the
     data-parallel run (distributed.Ranks): every rank draws the same global batch and trains on its
     rows; the loss is the global batch's mean, so N ranks take the steps one process would."""
     ranks = ranks or Ranks()
@@ -231,7 +237,8 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
     for step, bar in _steps(opt, step, total, tc['lr'], f'transformer[{variant}]', warmup=200, show=ranks.main):
         ratio = mask_ratio(step - 1, total, rng)
         idx = rng.integers(0, n, tc['batch'])
-        x, goal, y, m = transformer_batch(data, idx, ratio, rng, p_object, p_uncond, model.mask_index)
+        x, goal, y, m = transformer_batch(data, idx, ratio, rng, p_object, p_uncond, model.mask_index,
+                                          tc.get('p_explore_mask', 0.0))
         rows = ranks.shard(len(idx))
         logits = trained(x[rows], None if variant == 'random' else goal[rows])
         mine = m[rows]
@@ -253,7 +260,7 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
                 # a model file per checkpoint, to pick one on the validation floors afterwards
                 model.eval()
                 save_model(os.path.join(run_dir, f'fastmap_{variant}_step{step}.safetensors'), cfg,
-                           tokenizer, model, {'variant': variant, 'step': step})
+                           tokenizer, model, {'variant': variant, 'step': step}, context=context)
                 model.train()
     model.eval()
     return model
@@ -357,7 +364,7 @@ def _train(args):
         val = list(load_floors(args.maps, names=val_names).values())
     t0 = time.time()
     tok_path = os.path.join(args.run_dir, 'tokenizer_state.pt')
-    init = None
+    init = context = None
     ranks = Ranks()
     if ranks.world > 1 and (args.stage != 'transformer' or not os.path.exists(tok_path) and not args.init):
         raise SystemExit(f'under torchrun ({ranks.world} ranks) only --stage transformer runs data-parallel: '
@@ -399,6 +406,10 @@ def _train(args):
             if init_cfg[part] != cfg[part]:
                 raise SystemExit(f'--init {args.init}: its {part} {init_cfg[part]} differs from '
                                  f'the config\'s {cfg[part]}')
+        # the init file's context decoder (with its calibrated offsets) rides along into the new files
+        context = load_context_decoder(args.init, init_cfg)
+        if context is not None:
+            cfg = {**cfg, 'context_decoder': init_cfg['context_decoder']}
     elif args.stage in ('all', 'tokenizer') or not os.path.exists(tok_path):
         tokenizer = train_tokenizer(cfg, train, val, args.run_dir)
     else:
@@ -414,12 +425,12 @@ def _train(args):
                                        os.path.join(args.run_dir, 'tokens_train.npz'))
             val_data = build_token_dataset(tokenizer, val, 1024, 99, os.path.join(args.run_dir, 'tokens_val.npz'))
         ranks.barrier()
-    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant, init, tokenizer, ranks)
+    model = train_transformer(cfg, data, val_data, args.run_dir, args.variant, init, tokenizer, ranks, context)
     if not ranks.main:
         return
     out = args.output or os.path.join(args.run_dir, f'fastmap_{args.variant}.safetensors')
     info = {'variant': args.variant, 'trained_on': f'{args.maps} minus {val_names}',
             **({'fine_tuned_from': os.path.basename(args.init)} if args.init else {}),
             'train_seconds_this_invocation': round(time.time() - t0), 'threads': torch.get_num_threads()}
-    save_model(out, cfg, tokenizer, model, info)
+    save_model(out, cfg, tokenizer, model, info, context=context)
     print(f'wrote {out}')
