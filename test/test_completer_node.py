@@ -405,38 +405,6 @@ def test_latest_map_wins_and_every_map_is_counted(ros, monkeypatch):
     assert v['model'] == 'fastmap-default-4L256'  # the model card's name of the shipped model
 
 
-def test_guidance_is_made_beside_the_worker_for_the_latest_completion(ros, monkeypatch):
-    """Goal pose, frontiers and images come from their own thread: while it is held inside one
-    completion's guidance, the worker completes the next maps; released, it makes the guidance of
-    the latest completion only (the one in between is skipped, as a robot wants)."""
-    node = ros.labels_node
-    real = node._publish_guidance
-    started, release, made = threading.Event(), threading.Event(), []
-
-    def held(result, header):
-        made.append((threading.current_thread().name, (header.stamp.sec, header.stamp.nanosec)))
-        if len(made) == 1:
-            started.set()
-            assert release.wait(TIMEOUT), 'never released'
-        return real(result, header)
-    monkeypatch.setattr(node, '_publish_guidance', held)
-    pub = ros.labels.publisher('/fastmap/semantic_map', OccupancyGrid)
-    _, labels, masks = explore_sequence(16, 64, 64, steps=3)
-    msgs = [label_grid(partial_labels(labels, m), (7000, k)) for k, m in enumerate(masks)]
-    marks = ros.labels.marks()
-    pub.publish(msgs[0])
-    assert started.wait(TIMEOUT), 'no guidance for the first map'
-    for k in (1, 2):  # completed while the guidance of map 0 is still held
-        pub.publish(msgs[k])
-        check_label_outputs(ros.labels.wait_outputs((7000, k), marks), msgs[k])
-    release.set()
-    deadline = time.monotonic() + TIMEOUT
-    while len(made) < 2 and time.monotonic() < deadline:
-        time.sleep(0.02)
-    time.sleep(0.2)  # nothing more comes
-    assert made == [('fastmap_guidance', (7000, 0)), ('fastmap_guidance', (7000, 2))]
-
-
 def check_clean_exit(proc, code, owned):
     """Exit code 0, no traceback, stdout read to its end, the node's own Fast DDS segments gone."""
     output = proc.output

@@ -9,8 +9,6 @@ Service /fastmap/complete (nav_msgs/srv/GetMap) completes the latest map with th
 
 All numeric work is fastmap_ros.completion.completer.MapCompleter; this file is transport only. Inference runs
 in one worker thread: callbacks only hand maps over (latest wins; a replaced map counts as dropped).
-The goal pose, frontiers and images of a completion are made in a second thread (numpy and scipy,
-no torch), so the worker starts on the next map while they are planned (latest wins there too).
 Spin the node with make_executor() (a SingleThreadedExecutor): rclpy's MultiThreadedExecutor delayed
 the delivery of 224 x 224 maps by 2 to 740 ms (median 50) on 2 cores, the single-threaded one by
 about 1 ms. The service is a coroutine that awaits the worker, so it never blocks the executor.
@@ -223,8 +221,6 @@ class CompleterNode(Node):
                        'bad_inputs': 0, 'errors': 0}
         self._level, self._message = DiagnosticStatus.OK, 'waiting for a map'
         self._timings = {}
-        self._guide_timings = {}  # goal_pose_ms, images_ms of the last guidance
-        self._guide_next = None  # (job, result, header) waiting for the guidance thread
         self._latency_ms = float('nan')
         self._throttle = _Throttle()
 
@@ -251,9 +247,6 @@ class CompleterNode(Node):
         self._weights = ScoreWeights().with_settings(p)
         self._robot = None  # (frame_id, x, y) of the latest robot pose
         self.create_subscription(PoseStamped, p['robot_pose_topic'], self._on_robot_pose, 10)
-        self._guide_thread = threading.Thread(target=self._guide, name='fastmap_guidance', daemon=True)
-        if self._guidance:
-            self._guide_thread.start()
 
         input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                                reliability=ReliabilityPolicy.RELIABLE,
@@ -480,34 +473,19 @@ class CompleterNode(Node):
             self._last_job = dataclasses.replace(job, fresh=False)
             self._stats['maps_completed'] += 1
             self._latency_ms = (time.monotonic() - job.received) * 1e3
-            self._timings = dict(result.timings)
+            self._timings = result.timings
             self._level, self._message = DiagnosticStatus.OK, 'ok'
-            if self._guidance:  # after _last_job is set: a goal that changes meanwhile re-completes this map
-                self._guide_next = (job, result, msgs[COMPLETED_MAP].header)
-                self._lock.notify_all()
+        try:  # after _last_job is set: a goal that changes meanwhile re-completes this map
+            self._publish_guidance(result, msgs[COMPLETED_MAP].header)
+        except Exception as e:  # the grids are out; report it and go on
+            if not self._stop and self.context.ok():
+                self._report_error(job, e)
         self.publish_diagnostics()
         return msgs
 
-    def _guide(self):
-        """The guidance thread: goal pose, frontiers and images of the latest completion."""
-        while True:
-            with self._lock:
-                self._lock.wait_for(lambda: self._stop or self._guide_next is not None)
-                if self._stop:
-                    return
-                (job, result, header), self._guide_next = self._guide_next, None
-            try:
-                timings = self._publish_guidance(result, header)
-                with self._lock:
-                    self._guide_timings = timings
-            except Exception as e:  # the grids are out; report it and go on
-                if not self._stop and self.context.ok():
-                    self._report_error(job, e)
-
     def _publish_guidance(self, result, header):
         """The goal pose, the ranked frontiers and the images of one completion (what is switched on);
-        -> their cost (goal_pose_ms, images_ms)."""
-        timings = {}
+        their cost goes into the result's timings (goal_pose_ms, images_ms)."""
         t0 = time.perf_counter()
         if 'goal_pose' in self._guidance and result.goals:
             with self._lock:
@@ -522,7 +500,7 @@ class CompleterNode(Node):
             self._guidance['frontiers'].publish(poses)
             if plan.pose is not None:
                 self._guidance['goal_pose'].publish(PoseStamped(header=header, pose=self._pose(result.info, plan.pose)))
-            timings['goal_pose_ms'] = (time.perf_counter() - t0) * 1e3
+            result.timings['goal_pose_ms'] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         for name, grid, colour in ((COMPLETED_MAP, result.labels, labels_to_rgb),
                                    ('goal_likelihood', result.goal_percent, percent_to_rgb)):
@@ -532,8 +510,7 @@ class CompleterNode(Node):
                     header=header, height=rgb.shape[0], width=rgb.shape[1], encoding='rgb8',
                     step=3 * rgb.shape[1], data=array.array('B', rgb.tobytes())))
         if 'completed_map/image' in self._guidance or 'goal_likelihood/image' in self._guidance:
-            timings['images_ms'] = (time.perf_counter() - t0) * 1e3
-        return timings
+            result.timings['images_ms'] = (time.perf_counter() - t0) * 1e3
 
     @staticmethod
     def _pose(info, candidate) -> Pose:
@@ -569,7 +546,7 @@ class CompleterNode(Node):
     def diagnostics_values(self) -> dict:
         with self._lock:
             values = {'latency_ms': f'{self._latency_ms:.1f}',
-                      **{k: f'{v:.1f}' for k, v in {**self._timings, **self._guide_timings}.items()},
+                      **{k: f'{v:.1f}' for k, v in self._timings.items()},
                       **{k: str(v) for k, v in self._stats.items()},
                       'model': self.completer.model.name,
                       'backend': self.completer.model.backend,
@@ -600,8 +577,6 @@ class CompleterNode(Node):
             self._lock.notify_all()
         if self._owns_model:
             self.completer.model.cancel_preparation()
-        if self._guide_thread.is_alive() and threading.current_thread() is not self._guide_thread:
-            self._guide_thread.join(timeout=STOP_WAIT_S)
         if self._worker.is_alive() and threading.current_thread() is not self._worker:
             # a long completion (a large map) is not waited for: its result would be discarded
             self._worker.join(timeout=STOP_WAIT_S)
