@@ -71,8 +71,10 @@ def test_explore_mask_is_one_seen_blob_of_floor_and_hides_the_goal():
     for _ in range(50):
         mask = make_explore_mask(presence, 3, rng)
         seen = ~mask
-        assert not seen[presence[:, 3]].any()  # the goal is never observed
-        seen_floor = (seen & presence[:, 0] & ~presence[:, 3]).reshape(side, side)
+        goal = presence[:, 3].reshape(side, side)
+        near_goal = ndimage.binary_dilation(goal, np.ones((3, 3), bool), 2).reshape(-1)
+        assert not seen[near_goal].any()  # the goal is never observed, nor anything within 2 patches of it
+        seen_floor = (seen & presence[:, 0]).reshape(side, side)
         labels, count = ndimage.label(seen_floor)  # 4-connected
         assert count == 1
         # what is seen beyond the floor blob borders it (walls and objects in view)

@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+from scipy import ndimage
 
 
 def mask_ratio(step: int, total_steps: int, rng: np.random.Generator,
@@ -32,17 +33,19 @@ def make_mask(presence: np.ndarray, ratio: float, goal: int, rng: np.random.Gene
 
 
 def make_explore_mask(presence: np.ndarray, goal: int, rng: np.random.Generator,
-                      max_share: float = 0.8) -> np.ndarray:
+                      max_share: float = 0.8, clear: int = 2) -> np.ndarray:
     """Patch mask (P,) bool of a robot that has explored part of the window and not yet seen the goal:
     a 4-connected region of floor patches grown in random order from a random floor patch (its size
     drawn towards small ones, up to max_share of them) and the patches bordering it (the walls and
-    objects it saw) are observed, the rest is masked; patches holding `goal` (if goal >= 1) are never
-    observed. This is what the model
+    objects it saw) are observed, the rest is masked; patches holding `goal` (if goal >= 1), and those
+    within `clear` patches of them, are never observed (a robot that close would have seen the goal). This is what the model
     meets on a robot (one seen blob, everything beyond it unknown), which random patches are not."""
     num = presence.shape[0]
     side = int(round(num ** 0.5))
     mask = np.ones(num, dtype=bool)
     hidden = presence[:, goal] if goal >= 1 else np.zeros(num, dtype=bool)
+    if clear > 0 and hidden.any():
+        hidden = ndimage.binary_dilation(hidden.reshape(side, side), np.ones((3, 3), bool), clear).reshape(-1)
     floor = np.flatnonzero(presence[:, 0] & ~hidden)
     if not len(floor):
         return mask
