@@ -30,3 +30,4 @@ train:
     dataset_windows: 30000
     p_object_mask: 0.75   # object-aware masking with the goal token
     p_unconditional: 0.15 # random masking, no goal token (unconditional use)
+    p_explore_mask: 0.0   # exploration masks (masking.make_explore_mask); 0.5 made navbench worse (docs/EVALUATION.md)

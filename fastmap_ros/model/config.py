@@ -17,7 +17,8 @@ DEFAULTS = {
                       'entropy_weight': 0.1,
                       'entropy_temperature': 1.0, 'commitment_weight': 0.0},
         'transformer': {'steps': 6000, 'batch': 32, 'lr': 6e-4, 'weight_decay': 0.05,
-                        'dataset_windows': 40000, 'p_object_mask': 0.9, 'p_unconditional': 0.1},
+                        'dataset_windows': 40000, 'p_object_mask': 0.9, 'p_unconditional': 0.1,
+                        'p_explore_mask': 0.0},
         'checkpoint_every': 200,
     },
 }

@@ -38,8 +38,9 @@ def make_explore_mask(presence: np.ndarray, goal: int, rng: np.random.Generator,
     a 4-connected region of floor patches grown in random order from a random floor patch (its size
     drawn towards small ones, up to max_share of them) and the patches bordering it (the walls and
     objects it saw) are observed, the rest is masked; patches holding `goal` (if goal >= 1), and those
-    within `clear` patches of them, are never observed (a robot that close would have seen the goal). This is what the model
-    meets on a robot (one seen blob, everything beyond it unknown), which random patches are not."""
+    within `clear` patches of them, are never observed (a robot that close would have seen the goal).
+    This is what the model meets on a robot (one seen blob, everything beyond it unknown), which
+    random patches are not."""
     num = presence.shape[0]
     side = int(round(num ** 0.5))
     mask = np.ones(num, dtype=bool)

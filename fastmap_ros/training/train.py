@@ -238,7 +238,7 @@ def train_transformer(cfg, data, val_data, run_dir, variant, init=None, tokenize
         ratio = mask_ratio(step - 1, total, rng)
         idx = rng.integers(0, n, tc['batch'])
         x, goal, y, m = transformer_batch(data, idx, ratio, rng, p_object, p_uncond, model.mask_index,
-                                          tc.get('p_explore_mask', 0.0))
+                                          tc['p_explore_mask'])
         rows = ranks.shard(len(idx))
         logits = trained(x[rows], None if variant == 'random' else goal[rows])
         mine = m[rows]
