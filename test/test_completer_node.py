@@ -158,6 +158,10 @@ def test_runtime_parameters(ros):
     assert node.completer.smoothing == 1.5
     assert node.set_parameters([Parameter('likelihood_smoothing', value=0.0)])[0].successful
     assert not node.set_parameters([Parameter('goal_gain_stat', value='median')])[0].successful
+    # a batch with one bad value applies none of them
+    assert not node.set_parameters_atomically([Parameter('likelihood_smoothing', value=2.5),
+                                               Parameter('goal_gain_stat', value='median')]).successful
+    assert node.completer.smoothing == 0.0
     assert node.set_parameters([Parameter('goal_gain_stat', value='max')])[0].successful
     assert node._weights.gain_stat == 'max'
     assert node.set_parameters([Parameter('goal_gain_stat', value='mean')])[0].successful

@@ -320,7 +320,9 @@ class CompleterNode(Node):
 
     def _on_set_parameters(self, params):
         try:
-            for param in params:
+            for param in params:  # every value checked before any is applied (ranges, choices, goals)
+                if param.name in settings.BY_NAME:
+                    settings.BY_NAME[param.name].check(param.value)
                 if param.name == 'goal':
                     parse_goal(param.value, self.layer_names)
             for param in params:
@@ -333,7 +335,6 @@ class CompleterNode(Node):
                 elif param.name == 'context_decoder':
                     self.completer.model.use_context = bool(param.value)
                 elif param.name in SETTING_FIELDS:
-                    settings.BY_NAME[param.name].check(param.value)  # the choices of goal_gain_stat
                     self._weights = self._weights.with_settings({param.name: param.value})
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
