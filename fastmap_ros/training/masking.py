@@ -63,13 +63,8 @@ def make_explore_mask(presence: np.ndarray, goal: int, rng: np.random.Generator,
                  if n >= 0 and n not in seen and presence[n, 0] and not hidden[n]]
     region = np.zeros(num, dtype=bool)
     region[list(seen)] = True
-    grid = region.reshape(side, side)
-    border = np.zeros_like(grid)
-    border[1:] |= grid[:-1]
-    border[:-1] |= grid[1:]
-    border[:, 1:] |= grid[:, :-1]
-    border[:, :-1] |= grid[:, 1:]
-    mask[(region | border.reshape(-1)) & ~hidden] = False
+    in_view = ndimage.binary_dilation(region.reshape(side, side)).reshape(-1)  # the region and its 4-neighbours
+    mask[in_view & ~hidden] = False
     return mask
 
 
