@@ -29,7 +29,7 @@ from scipy import ndimage
 
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
-from fastmap_ros.completion.goal_pose import geodesic, plan_goal, ScoreWeights, SQRT2
+from fastmap_ros.completion.goal_pose import geodesic, plan_goal, ScoreWeights, SETTING_FIELDS, SQRT2
 from fastmap_ros.training.splits import split_floors
 from msg_adapters import GridInfo, layers_to_labels
 
@@ -345,13 +345,12 @@ def main(argv=None):
                     help='cells of the square around the agent given to the model; 0 = the whole map (default)')
     ap.add_argument('--picture', default='navbench.png', help='PNG of the first episodes (default navbench.png)')
     ap.add_argument('--no-progress', action='store_true')
+    score = list(SETTING_FIELDS)  # the goal pose's score settings, as the node reads them
     settings.add_options(ap, ['model_path', 'threads', 'backend', 'context_decoder', 'window_overlap',
-                              'likelihood_smoothing', 'goal_gain_m', 'goal_gain_radius_m', 'goal_gain_stat',
-                              'goal_path_weight'],
+                              'likelihood_smoothing'] + score,
                          model_path={'help': 'model .safetensors (default: the shipped one)'})
     args = ap.parse_args(argv)
-    settings.check_args(ap, args, ['threads', 'window_overlap', 'likelihood_smoothing', 'goal_gain_m',
-                                   'goal_gain_radius_m', 'goal_gain_stat', 'goal_path_weight'])
+    settings.check_args(ap, args, ['threads', 'window_overlap', 'likelihood_smoothing'] + score)
     policies = [p.strip() for p in args.policies.split(',') if p.strip()]
     if set(policies) - set(POLICIES):
         ap.error(f'--policies: one or more of {", ".join(POLICIES)}')
