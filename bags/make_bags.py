@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Regenerate the small recordings in bags/ from procedural maps (fastmap_ros.model.synthetic_maps).
+"""Regenerate the small recordings in bags/ from procedural maps (fastmap_ros.worlds.synthetic_maps).
 
     python bags/make_bags.py [--out bags] [--only NAME ...]
 
@@ -10,7 +10,7 @@
 - large_odd.mcap: 451 x 317 partial label grids at 7 cm in frame 'map' with a rotated, offset
   origin, plus an unrelated /chatter (std_msgs/String) topic.
 - explore_labels_sqlite3/: explore_labels as a rosbag2 sqlite3 directory.
-- demo_home.mcap (the default demo's bag): a generated home (fastmap_ros.model.homes, 224 x 288 at
+- demo_home.mcap (the default demo's bag): a generated home (fastmap_ros.worlds.homes, 224 x 288 at
   5 cm) explored along a path through its doorways: 4 partial label grids on /fastmap/semantic_map,
   a goal on /fastmap/goal (the object the robot has seen least of), the ground truth label grid
   on /fastmap/ground_truth and the robot's path on /fastmap/robot_path (nav_msgs/Path) for the
@@ -35,9 +35,9 @@ from rosbags.typesys import get_typestore, Stores
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from fastmap_ros.model.layers import LAYER_NAMES  # noqa: E402
 from fastmap_ros.completion.topics import layer_topics  # noqa: E402
-from fastmap_ros.model.homes import explore_home, goal_to_find, synthetic_home  # noqa: E402
-from fastmap_ros.model.synthetic_maps import (explore_sequence, house_labels, partial_labels,  # noqa: E402
-                                              partial_layer_percent)
+from fastmap_ros.worlds.homes import explore_home, goal_to_find, synthetic_home  # noqa: E402
+from fastmap_ros.worlds.synthetic_maps import (explore_sequence, house_labels, partial_labels,  # noqa: E402
+                                               partial_layer_percent)
 from fastmap_ros.offline.bag_io import empty_grid, empty_message  # noqa: E402
 from msg_adapters import fill_grid, GridInfo  # noqa: E402
 

@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from fastmap_ros import settings  # noqa: E402
 from fastmap_ros.completion.completer import MapCompleter  # noqa: E402
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
 from msg_adapters import GridInfo  # noqa: E402
 
 ORIGIN = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)

@@ -8,7 +8,7 @@
 
 Starts `python -m fastmap_ros.ros.completer_node --ros-args -p threads:=N` as a child process, in a ROS
 domain of its own restricted to this machine (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST). For each
---size it publishes synthetic label maps of size x size cells at 5 cm (fastmap_ros.model.synthetic_maps,
+--size it publishes synthetic label maps of size x size cells at 5 cm (fastmap_ros.worlds.synthetic_maps,
 a different map each time) on /fastmap/semantic_map at --rate Hz for --duration s, receives
 /fastmap/completed_map and /diagnostics, and prints markdown tables:
 - per size: maps published / completed / dropped (the node's maps_dropped, and by stamp: published
@@ -54,7 +54,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from fastmap_ros.tools.bench import _cpu_name, _fmt  # noqa: E402
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
 from msg_adapters import fill_grid, GridInfo  # noqa: E402
 
 SHM_PROFILE = ROOT / 'params' / 'fastdds_shm.xml'

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from node_process import Client, result_of, start_completer  # noqa: E402
 from test_node_process import label_grid  # noqa: E402
 
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
 
 
 def _row(name, values):

@@ -1,4 +1,4 @@
-"""python -m fastmap_ros {train,predict,eval,demo,bag,bench,navbench} ..."""
+"""python -m fastmap_ros {train,predict,eval,demo,bag,bench,navbench,states} ..."""
 import importlib
 import sys
 
@@ -10,6 +10,7 @@ COMMANDS = {
     'bag': 'fastmap_ros.offline.bag_complete',
     'bench': 'fastmap_ros.tools.bench',
     'navbench': 'fastmap_ros.tools.navbench',
+    'states': 'fastmap_ros.training.explore_states',
 }
 
 

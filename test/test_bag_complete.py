@@ -18,7 +18,7 @@ from fastmap_ros.offline.bag_io import deserialize, empty_grid, GRID_TYPE, seria
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.completion.topics import layer_topics
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from fastmap_ros.offline.batching import BatchCompleter
 from fastmap_ros.offline.goal_timeline import GoalTimeline
 from model_fixtures import make_tiny_model

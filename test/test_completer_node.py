@@ -28,7 +28,7 @@ from fastmap_ros.tools.bag_player import BagPlayer, stamp_of, TopicLog
 from fastmap_ros.completion.goals import parse_goal
 from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.completion.topics import layer_topic_name, layer_topics
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
 from node_process import Client, own_shm_segments, Process, shm_left, start_completer
 

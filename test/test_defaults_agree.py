@@ -7,7 +7,7 @@ import numpy as np
 from nav_msgs.msg import OccupancyGrid
 from rosbags.typesys import get_typestore, Stores
 
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_values, GridInfo, labels_to_layers, layers_to_labels
 from node_process import child_env, Client, decoy_dir, Process, stamp_of
 

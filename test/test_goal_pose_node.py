@@ -10,7 +10,7 @@ from sensor_msgs.msg import Image
 
 from fastmap_ros.completion.colors import labels_to_rgb
 from fastmap_ros.completion.goal_pose import frontier_cells
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_values
 from node_process import Client, Inbox, LATCHED, stamp_of, start_completer
 from test_node_process import label_grid

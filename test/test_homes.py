@@ -1,10 +1,10 @@
-"""The home generator (fastmap_ros.model.homes), its exploration, and the demo's picture."""
+"""The home generator (fastmap_ros.worlds.homes), its exploration, and the demo's picture."""
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from fastmap_ros.model.homes import (explore_home, free_space_of_layers, free_space_of_rooms, goal_to_find,
-                                     synthetic_home, visible)
+from fastmap_ros.worlds.homes import (explore_home, free_space_of_layers, free_space_of_rooms, goal_to_find,
+                                      synthetic_home, visible)
 from fastmap_ros.model.layers import LAYER_NAMES
 
 SEEDS = range(6)

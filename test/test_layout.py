@@ -1,12 +1,12 @@
 """The package's layers: each imports only from layers below it (and its own), so there is no cycle.
 
-settings -> model -> runtime -> completion -> ros | offline -> training -> tools -> __main__, where
+settings -> model -> worlds -> runtime -> completion -> ros | offline -> training -> tools -> __main__, where
 `a -> b` means b may import a; ros and offline do not import each other."""
 import ast
 from pathlib import Path
 
 PACKAGE = Path(__file__).resolve().parent.parent / 'fastmap_ros'
-RANK = {'settings': 0, 'model': 1, 'runtime': 2, 'completion': 3, 'ros': 4, 'offline': 4,
+RANK = {'settings': 0, 'model': 1, 'worlds': 1.5, 'runtime': 2, 'completion': 3, 'ros': 4, 'offline': 4,
         'training': 5, 'tools': 6, '__main__': 7}
 
 

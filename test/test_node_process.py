@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from nav_msgs.msg import OccupancyGrid
 
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
 from node_process import Client, fresh_domain, Process, result_of, stamp_of, start_completer
 
@@ -235,7 +235,7 @@ def test_latched_input_late_subscriber_diagnostics_goals_and_runtime_parameters(
 
 def test_layer_input_with_layer_outputs(tmp_path):
     from fastmap_ros.completion.topics import layer_topics
-    from fastmap_ros.model.synthetic_maps import partial_layer_percent
+    from fastmap_ros.worlds.synthetic_maps import partial_layer_percent
     layers, _, masks = explore_sequence(22, 120, 130)
     seen = partial_layer_percent(layers, masks[2])
     proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'input_format:=layers',

@@ -7,8 +7,8 @@ import pytest
 from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.completer import MapCompleter, smooth
 from fastmap_ros.completion.topics import layer_topic_name, layer_topics, layers_description
-from fastmap_ros.model.synthetic_maps import (exploration, explore_sequence, partial_labels,
-                                              partial_layer_percent, synthetic_house)
+from fastmap_ros.worlds.synthetic_maps import (exploration, explore_sequence, partial_labels,
+                                               partial_layer_percent, synthetic_house)
 from msg_adapters import (DataLengthError, GeometryError, grid_info, grid_values, GridInfo,
                           LabelRangeError, layers_to_labels, LayerMismatchError, percent_to_probs)
 

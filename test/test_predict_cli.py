@@ -57,7 +57,7 @@ def test_eval_cli_table_with_baselines_and_ceiling(tmp_path):
     U-Net and the true-token ceiling; observed-only scores 0 on masked cells, and the ceiling row
     uses the truth."""
     from fastmap_ros.model.sscnav_unet import save_unet, SSCNavUNet
-    from fastmap_ros.model.synthetic_maps import synthetic_house
+    from fastmap_ros.worlds.synthetic_maps import synthetic_house
     floors = {f'house_{k}': synthetic_house(k, 300, 300)[0].astype(bool) for k in range(2)}
     np.savez(tmp_path / 'maps.npz', **floors)
     model = make_tiny_model(tmp_path / 'tiny.safetensors')

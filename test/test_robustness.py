@@ -32,7 +32,7 @@ from fastmap_ros.tools.bag_player import BagPlayer
 from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.completion.topics import layer_topics
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels, partial_layer_percent
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels, partial_layer_percent
 from model_fixtures import make_tiny_model
 from msg_adapters import fill_grid, GeometryError, grid_values, GridInfo
 from node_process import fresh_domain, Process

@@ -9,7 +9,7 @@ from fastmap_ros.model.checkpoint import (build_tokenizer, build_transformer, lo
                                           save_model)
 from fastmap_ros.model.config import load_config
 from fastmap_ros.model.context_decoder import build_context_decoder
-from fastmap_ros.model.synthetic_maps import synthetic_house
+from fastmap_ros.worlds.synthetic_maps import synthetic_house
 from fastmap_ros.training.train import main as train_main
 
 TINY_CONFIG = """

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fastmap_ros.completion.completer import MapCompleter
-from fastmap_ros.model.synthetic_maps import explore_sequence, partial_labels
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from fastmap_ros.runtime.inference import FastMap
 from model_fixtures import make_tiny_model
 from msg_adapters import GridInfo

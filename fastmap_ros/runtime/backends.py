@@ -85,7 +85,7 @@ def gate_inputs(n: int = GATE_WINDOWS):
     categories and -1 (no goal). -> (layers (n, 16, 224, 224) float32, observed (n, 224, 224) bool,
     goals (n,) int64)."""
     from fastmap_ros.model.layers import WINDOW
-    from fastmap_ros.model.synthetic_maps import exploration, synthetic_house
+    from fastmap_ros.worlds.synthetic_maps import exploration, synthetic_house
     layers, observed = [], []
     for seed in range(n):
         lay, rooms = synthetic_house(seed, WINDOW, WINDOW)

@@ -26,7 +26,7 @@ GOAL = 3  # couch: every timed window and map is conditioned on it
 
 def _synthetic(size: int, seed: int = 0):
     """A partly explored synthetic house of size x size cells at the model's resolution."""
-    from fastmap_ros.model.synthetic_maps import exploration, synthetic_house
+    from fastmap_ros.worlds.synthetic_maps import exploration, synthetic_house
     layers, rooms = synthetic_house(seed, size, size)
     observed = exploration(rooms, size, size, steps=4, seed=seed)[1]
     return layers.astype('float32') * observed[None], observed

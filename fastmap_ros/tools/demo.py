@@ -6,7 +6,7 @@ likelihood.
 The default bag (bags/demo_home.mcap) is a generated home explored through its doorways; it also
 carries the ground truth (/fastmap/ground_truth) and the path (/fastmap/robot_path), which are drawn,
 not replayed. `--floor ../shared/data/gibson/train_maps.npz Merom_0` does the same for a Gibson
-floor: it is explored with the same code (fastmap_ros.model.homes.explore_home) and completed
+floor: it is explored with the same code (fastmap_ros.worlds.homes.explore_home) and completed
 through the node. A bag without ground truth gives three panels.
 
 The demo runs in a ROS domain of its own (--domain-id, default one derived from the process id)
@@ -226,7 +226,7 @@ def floor_inputs(npz: str, name: str, steps: int = 4, seed: int = 0) -> tuple:
     from rclpy.serialization import serialize_message
     from std_msgs.msg import String
     from msg_adapters import fill_grid, GridInfo, layers_to_labels
-    from fastmap_ros.model.homes import explore_home, goal_to_find
+    from fastmap_ros.worlds.homes import explore_home, goal_to_find
     from fastmap_ros.model.layers import RESOLUTION_M
     with np.load(npz) as archive:
         if name not in archive.files:

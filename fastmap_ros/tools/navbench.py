@@ -22,19 +22,20 @@ trained on); procthor's seeded val and test houses (never trained on).
 """
 import argparse
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 from scipy import ndimage
 
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
-from fastmap_ros.completion.goal_pose import geodesic, plan_goal, ScoreWeights, SETTING_FIELDS, SQRT2
+from fastmap_ros.completion.goal_pose import plan_goal, ScoreWeights, SETTING_FIELDS
 from fastmap_ros.training.splits import split_floors
-from msg_adapters import GridInfo, layers_to_labels
+# the robot and its constants, part of navbench's interface (scripts and tests use them from here)
+from fastmap_ros.worlds.robot import (Agent, BUDGET_M, Episode, REPLAN_M, RES, SQRT2,  # noqa: F401
+                                      World)
+from msg_adapters import GridInfo
 
-RES = 0.05
-SENSE_M, SUCCESS_M, BUDGET_M, REPLAN_M = 2.5, 1.0, 50.0, 2.0
 MIN_START_M, MAX_START_M = 2.0, 30.0
 GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
 MIN_GOAL_CELLS = 10
@@ -43,137 +44,6 @@ POLICIES = ('fbe', 'fastmap', 'oracle')
 ORACLE_WEIGHTS = ScoreWeights(gain_m=5.0, radius_m=1.5, goal_dist=1.0, gain_stat='max')
 DATA = '../shared/data/{dataset}/train_maps.npz'
 PATH_RGB = {'fbe': (30, 90, 255), 'fastmap': (230, 20, 20), 'oracle': (0, 160, 0)}
-NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
-
-
-class World:
-    """One true floor: navigable cells (the floor layer with its single-cell holes closed, minus
-    objects), the true label grid, and ray offsets for perception."""
-
-    def __init__(self, name: str, layers: np.ndarray):
-        layers = np.asarray(layers, bool)
-        self.name = name
-        objects = layers[1:].any(0)
-        floor = ndimage.binary_closing(layers[0], np.ones((3, 3), bool), border_value=0) | layers[0]
-        self.navigable = floor & ~objects
-        clean = layers.copy()
-        clean[0] = self.navigable
-        self.labels = layers_to_labels(clean.astype(np.float32)).astype(np.int8)
-        parts, count = ndimage.label(self.navigable, np.ones((3, 3)))
-        sizes = np.bincount(parts.ravel())
-        sizes[0] = 0
-        self.main = parts == int(sizes.argmax()) if count else np.zeros_like(self.navigable)
-        self.layers = layers
-        self._success = {}
-
-    @property
-    def shape(self):
-        return self.navigable.shape
-
-    def goal_cells(self, goal: int) -> np.ndarray:
-        return self.labels == 1 + goal
-
-    def success_region(self, goal: int) -> np.ndarray:
-        """Navigable cells within SUCCESS_M of a cell of the goal category."""
-        return self._goal_fields(goal)[0]
-
-    def success_field(self, goal: int) -> np.ndarray:
-        """Geodesic distance (m) over navigable cells to the success region of a goal."""
-        return self._goal_fields(goal)[1]
-
-    def _goal_fields(self, goal):
-        if goal not in self._success:
-            near = ndimage.distance_transform_edt(~self.goal_cells(goal)) * RES <= SUCCESS_M
-            near &= self.navigable
-            self._success[goal] = near, geodesic(self.navigable, near) * RES
-        return self._success[goal]
-
-
-def _ray_offsets(radius_cells: float, count: int = 720) -> np.ndarray:
-    """(count, steps, 2) int cell offsets along rays, half-cell steps out to the radius."""
-    angles = np.linspace(0, 2 * np.pi, count, endpoint=False)
-    steps = np.arange(1, int(2 * radius_cells) + 1) * 0.5
-    dy = np.rint(np.sin(angles)[:, None] * steps[None]).astype(np.int64)
-    dx = np.rint(np.cos(angles)[:, None] * steps[None]).astype(np.int64)
-    return np.stack([dy, dx], -1)
-
-
-RAYS = _ray_offsets(SENSE_M / RES)
-
-
-@dataclass
-class Episode:
-    world: int
-    goal: int
-    start: tuple
-    optimal_m: float
-
-
-@dataclass
-class Agent:
-    world: World
-    episode: Episode
-    pos: tuple = None
-    observed: np.ndarray = None
-    travelled: float = 0.0
-    path: list = field(default_factory=list)
-    done: bool = False
-    success: bool = False
-    plans: int = 0
-
-    def __post_init__(self):
-        self.pos = tuple(self.episode.start)
-        self.observed = np.zeros(self.world.shape, bool)
-        self.path = [self.pos]
-        self.observe()
-
-    def observe(self):
-        H, W = self.world.shape
-        cells = RAYS + np.array(self.pos)
-        inside = (cells[..., 0] >= 0) & (cells[..., 0] < H) & (cells[..., 1] >= 0) & (cells[..., 1] < W)
-        cy, cx = np.clip(cells[..., 0], 0, H - 1), np.clip(cells[..., 1], 0, W - 1)
-        through = self.world.navigable[cy, cx] & inside
-        # a ray sees every cell up to and including the first that stops it
-        stopped_before = np.cumsum(~through, axis=1) - ~through
-        seen = inside & (stopped_before == 0)
-        self.observed[cy[seen], cx[seen]] = True
-        self.observed[self.pos] = True
-        if self.world.success_region(self.episode.goal)[self.pos]:
-            self.done = self.success = True
-
-    def partial_labels(self) -> np.ndarray:
-        return np.where(self.observed, self.world.labels, -1).astype(np.int8)
-
-    def move_to(self, target):
-        """Up to REPLAN_M along the shortest path over cells not known to be blocked, observing on
-        the way; stops early at success, the budget, or a newly seen obstacle on its way."""
-        passable = ~self.observed | self.world.navigable
-        goal = np.zeros_like(passable)
-        goal[target] = True
-        field_ = geodesic(passable, goal)
-        moved = 0.0
-        H, W = self.world.shape
-        while not self.done and moved < REPLAN_M and self.pos != tuple(target):
-            y, x = self.pos
-            best, step = None, None
-            for dy, dx in NEIGHBOURS:
-                ny, nx = y + dy, x + dx
-                if 0 <= ny < H and 0 <= nx < W and field_[ny, nx] < field_[y, x] and \
-                        (best is None or field_[ny, nx] < field_[best]):
-                    best, step = (ny, nx), SQRT2 if dy and dx else 1.0
-            if best is None:
-                break
-            if not self.world.navigable[best]:  # bumped into what it had not seen: plan again
-                self.observed[best] = True
-                break
-            self.pos = best
-            self.path.append(best)
-            self.travelled += step * RES
-            moved += step * RES
-            self.observe()
-            if self.travelled >= BUDGET_M:
-                self.done = True
-        return moved
 
 
 def load_worlds(dataset: str, split: str, path: str = None) -> list:
