@@ -13,6 +13,7 @@ BACKENDS = ('auto', 'torch', 'torch-bf16', 'onnx', 'onnx-int8')
 INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = ('volatile', 'transient_local')
 GAIN_STATS = ('max', 'mean')
+GOAL_LIKELIHOODS = ('prior', 'fused', 'marginal')
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,11 @@ SETTINGS = (
     Setting('likelihood_smoothing', 0.0,
             'Gaussian sigma (cells) applied to the goal likelihood in unobserved space; 0 = off.',
             lo=0.0, hi=20.0, runtime=True),
+    Setting('goal_likelihood', 'prior',
+            "Where the goal likelihood in unobserved space comes from: prior (the model file's house-scale "
+            "goal prior, which sees the whole map), marginal (FastMap's per-window token marginal, as in "
+            'the paper), or fused (their geometric mean). A model without a prior gives marginal.',
+            choices=GOAL_LIKELIHOODS, runtime=True),
     Setting('goal', '',
             'Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime changes '
             'the goal like a goal_topic message (the latest of the two wins).', runtime=True),

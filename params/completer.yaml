@@ -36,6 +36,11 @@ completer:
     # Gaussian sigma (cells) applied to the goal likelihood in unobserved space; 0 = off. Range
     # 0.0..20.0. Settable at runtime.
     likelihood_smoothing: 0.0
+    # Where the goal likelihood in unobserved space comes from: prior (the model file's house-scale
+    # goal prior, which sees the whole map), marginal (FastMap's per-window token marginal, as in the
+    # paper), or fused (their geometric mean). A model without a prior gives marginal. One of: prior,
+    # fused, marginal. Settable at runtime.
+    goal_likelihood: "prior"
     # Goal at start, e.g. "chair" or "bed, toilet"; empty = none. Setting it at runtime changes the
     # goal like a goal_topic message (the latest of the two wins). Settable at runtime.
     goal: ""

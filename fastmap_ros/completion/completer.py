@@ -19,6 +19,7 @@ from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
 from fastmap_ros.model.layers import RESOLUTION_M
+from fastmap_ros.runtime.house_prior import prior_probabilities
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.runtime.tiling import complete_map, complete_maps, model_grid_shape, WindowCache
 
@@ -59,6 +60,7 @@ class CompletionResult:
     goals: tuple = ()
     observed: object = None  # bool (H, W): the input's observed cells
     timings: dict = field(default_factory=dict)  # adapters_ms (all but the model), model_ms, post_ms, total_ms
+    goal_probability: object = None  # float32 (H, W) 0..1: goal_percent before rounding (None without a goal)
 
     def grids(self, layer_names) -> dict:
         """Output grids keyed by topic name relative to the output prefix."""
@@ -117,11 +119,13 @@ class MapCompleter:
                  publish_layers: bool = settings.default('publish_layers'),
                  max_cells: int = settings.default('max_cells'),
                  threshold: float = 0.5, reuse_windows: bool = settings.default('reuse_windows'),
+                 likelihood: str = settings.default('goal_likelihood'),
                  background: bool = False, on_backend=None):
         """model: an already loaded FastMap (its use_context is left as it is); else one is loaded
         from model_path with threads, backend and use_context. background, on_backend: as FastMap's
         (prepare an ORT backend without waiting for it). reuse_windows: keep the previous map's
-        windows and recompute only those whose input changed (tiling.WindowCache; same results)."""
+        windows and recompute only those whose input changed (tiling.WindowCache; same results).
+        likelihood: the goal likelihood's source in unobserved space (settings.GOAL_LIKELIHOODS)."""
         self.model = model if model is not None else FastMap(
             model_path or None, threads=threads, backend=backend, background=background,
             on_backend=on_backend, use_context=use_context)
@@ -131,6 +135,20 @@ class MapCompleter:
         self.max_cells = max_cells
         self.threshold = threshold
         self.window_cache = WindowCache() if reuse_windows else None
+        self.likelihood = likelihood
+
+    @property
+    def likelihood(self) -> str:
+        return self._likelihood
+
+    @likelihood.setter
+    def likelihood(self, value: str):
+        self._likelihood = settings.BY_NAME['goal_likelihood'].check(value)
+
+    @property
+    def likelihood_in_use(self) -> str:
+        """The source the goal likelihood comes from: marginal where the model has no prior."""
+        return self.likelihood if self.model.prior is not None else 'marginal'
 
     @property
     def layer_names(self) -> tuple:
@@ -234,9 +252,24 @@ class MapCompleter:
 
     def _finish(self, probs, likelihood, layers, observed, info, goals, input_labels, t0, model_ms):
         t_post = time.perf_counter()
+        source = self.likelihood_in_use
+        if goals and source != 'marginal':
+            # the house-scale prior sees the whole map: unobserved cells take it (or its geometric
+            # mean with the per-window marginal); observed cells keep what was seen
+            prior = prior_probabilities(self.model.prior, np.where(observed, input_labels, -1), goals,
+                                        info.resolution)
+            unseen = prior if source == 'prior' else np.sqrt(prior * np.clip(likelihood, 0.0, 1.0))
+            likelihood = np.where(observed, likelihood, unseen).astype(np.float32)
         if goals and self.smoothing > 0:
             # spread the likelihood into unobserved space; observed cells keep their known value
             likelihood = np.where(observed, likelihood, smooth(likelihood, self.smoothing))
+        if goals and source != 'marginal':
+            # goal conditioning pulls the transformer towards painting the goal everywhere unseen:
+            # the goal is drawn only where the prior finds it likely (it learnt that outside the home is not)
+            probs = probs.copy()
+            unlikely = ~observed & (likelihood < self.threshold)
+            for g in goals:
+                probs[g][unlikely] = 0.0
         labels = layers_to_labels(probs, threshold=self.threshold)
         labels = np.where(observed, input_labels, labels).astype(np.int8)
         goal_percent = probs_to_percent(likelihood)
@@ -245,4 +278,5 @@ class MapCompleter:
         total = _ms(t0)
         timings = {'adapters_ms': total - model_ms, 'model_ms': model_ms,
                    'post_ms': post_ms, 'total_ms': total}
-        return CompletionResult(labels, goal_percent, layer_percent, info, goals, observed, timings)
+        return CompletionResult(labels, goal_percent, layer_percent, info, goals, observed, timings,
+                                goal_probability=likelihood if goals else None)

@@ -1,6 +1,6 @@
 """Model files: one safetensors file with tokenizer.* and transformer.* tensors (and context.* when
-the model has a context decoder, config key `context_decoder`) and the config as JSON metadata.
-Nothing is loaded with pickle."""
+the model has a context decoder, config key `context_decoder`; prior.* when it has a house-scale
+goal prior, config key `goal_prior`) and the config as JSON metadata. Nothing is loaded with pickle."""
 import json
 import os
 
@@ -9,6 +9,7 @@ from safetensors.torch import save_file
 
 from fastmap_ros.model.config import build_kind, DEFAULTS, _merge
 from fastmap_ros.model.context_decoder import build_context_decoder, ContextDecoder
+from fastmap_ros.model.goal_prior import build_goal_prior, GoalPrior
 from fastmap_ros.model.layers import NUM_LAYERS
 from fastmap_ros.model.tokenizer import BitVAE
 from fastmap_ros.model.transformer import MaskTransformer
@@ -33,13 +34,15 @@ def build_transformer(cfg: dict) -> MaskTransformer:
 
 
 def save_model(path: str, cfg: dict, tokenizer, transformer: MaskTransformer, info: dict = None,
-               context: ContextDecoder = None):
-    """context: the context decoder, saved when given (cfg must then hold `context_decoder`)."""
+               context: ContextDecoder = None, prior: GoalPrior = None):
+    """context: the context decoder, saved when given (cfg must then hold `context_decoder`);
+    prior: the goal prior, likewise (cfg `goal_prior`)."""
     parts = {'tokenizer': tokenizer, 'transformer': transformer}
-    if context is not None:
-        if 'context_decoder' not in cfg:
-            raise ValueError('a context decoder needs cfg["context_decoder"]')
-        parts['context'] = context
+    for name, module, key in (('context', context, 'context_decoder'), ('prior', prior, 'goal_prior')):
+        if module is not None:
+            if key not in cfg:
+                raise ValueError(f'a {name} part needs cfg["{key}"]')
+            parts[name] = module
     tensors = {f'{name}.{k}': v.detach().contiguous()
                for name, module in parts.items() for k, v in module.state_dict().items()}
     write_model_file(path, tensors, 'fastmap/1', cfg, info)
@@ -85,6 +88,15 @@ def load_context_decoder(path: str, cfg: dict):
         kw['goal_offsets'] = [float(kw.pop('goal_bias'))] * kw.get('layers', NUM_LAYERS)
     module = build_context_decoder(kw)
     _load_state(module, _read_part(path, 'context'), path, 'context')
+    return module
+
+
+def load_goal_prior(path: str, cfg: dict):
+    """The model file's goal prior (eval mode), or None where its config has none."""
+    if 'goal_prior' not in cfg:
+        return None
+    module = build_goal_prior(cfg['goal_prior'])
+    _load_state(module, _read_part(path, 'prior'), path, 'prior')
     return module
 
 

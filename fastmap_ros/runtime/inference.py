@@ -10,7 +10,7 @@ from fastmap_ros.runtime.backends import (ENV_BACKEND, is_prepared, log as backe
                                           select_backend)
 from fastmap_ros.runtime import fused_residual
 from fastmap_ros.runtime.nearest import nearest_fill
-from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_context_decoder, load_model
+from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_context_decoder, load_goal_prior, load_model
 from fastmap_ros.model.layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
 from fastmap_ros.model.tokenizer import patches_to_map
 
@@ -47,6 +47,8 @@ class FastMap:
         # the model file's context decoder (None without one); use_context can switch it off at any time
         self.context = load_context_decoder(self.path, self.cfg)
         self.use_context = bool(use_context)
+        # the model file's house-scale goal prior (None without one): runtime/house_prior.py
+        self.prior = load_goal_prior(self.path, self.cfg)
         self.min_observed = float(min_observed)
         self.layer_names = tuple(self.cfg.get('layer_names', LAYER_NAMES))
         self.mask_index = self.transformer.mask_index

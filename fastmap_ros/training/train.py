@@ -1,6 +1,8 @@
 """`python -m fastmap_ros train`: BitVAE tokenizer, then token dataset, then mask transformer; then
 (`--stage context`, from a trained model file) the context decoder with both of them frozen;
-`--stage sscnav`: the SSCNav-style U-Net of eval's comparison row, alone (training/sscnav_train.py).
+`--stage sscnav`: the SSCNav-style U-Net of eval's comparison row, alone (training/sscnav_train.py);
+`--stage prior`: the house-scale goal prior on exploration states (training/prior_train.py), written
+into a copy of the --init model file.
 
 Every stage checkpoints into the run directory and resumes from it when started again."""
 import argparse
@@ -333,9 +335,12 @@ def main(argv=None):
     ap.add_argument('--run-dir', default=os.path.join('runs', 'default'))
     ap.add_argument('--variant', choices=VARIANTS, default='objmask',
                     help='objmask: object-aware masking + goal token; random: random masks only, no goal')
-    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context', 'sscnav'), default='all',
+    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context', 'sscnav', 'prior'),
+                    default='all',
                     help='context: the context decoder on the frozen model of --init; '
-                         'sscnav: the SSCNav U-Net comparison model (no --init)')
+                         'sscnav: the SSCNav U-Net comparison model (no --init); '
+                         'prior: the house-scale goal prior, added to a copy of --init')
+    ap.add_argument('--steps', type=int, default=None, help='--stage prior: training steps (default: its config)')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
     ap.add_argument('--init', default=None,
                     help='fine-tune: take the tokenizer and the starting transformer from this model file '
@@ -359,7 +364,8 @@ def _train(args):
     os.makedirs(args.run_dir, exist_ok=True)
     val_names = cfg['train']['val_floors']
     residual = args.stage == 'context' and cfg.get('context_decoder', {}).get('kind') == 'residual'
-    if not residual and args.stage != 'sscnav':  # those two take their floors and houses from params/splits.yaml
+    # these take their floors and houses from params/splits.yaml
+    if not residual and args.stage not in ('sscnav', 'prior'):
         train = list(load_floors(args.maps, exclude=val_names).values())
         val = list(load_floors(args.maps, names=val_names).values())
     t0 = time.time()
@@ -376,6 +382,8 @@ def _train(args):
             shutil.copyfile(picked, args.output)
         print(f'wrote {args.output or picked} ({round(time.time() - t0)} s this invocation)')
         return
+    if args.stage == 'prior':
+        return _train_prior(args, t0)
     if args.stage == 'context':
         if not args.init:
             raise SystemExit('--stage context needs --init MODEL (the tokenizer and transformer to keep)')
@@ -434,3 +442,34 @@ def _train(args):
             'train_seconds_this_invocation': round(time.time() - t0), 'threads': torch.get_num_threads()}
     save_model(out, cfg, tokenizer, model, info, context=context)
     print(f'wrote {out}')
+
+
+def _train_prior(args, t0):
+    """Train (or resume) the goal prior, pick the snapshot with the best val AUC below 60% coverage
+    (mean of the datasets), and write --init's model with it as a part."""
+    from fastmap_ros.model.checkpoint import load_goal_prior, read_metadata
+    from fastmap_ros.training.prior_train import PriorTrainConfig, train_prior
+    if not args.init:
+        raise SystemExit('--stage prior needs --init MODEL (the model file the prior is added to)')
+    tc = PriorTrainConfig(**({'steps': args.steps} if args.steps else {}))
+    train_prior(args.run_dir, _log, _steps, _save_state, _load_state, tc)
+    best, best_score = None, -1.0
+    with open(os.path.join(args.run_dir, 'train_log.jsonl')) as f:
+        for line in f:
+            r = json.loads(line)
+            scores = [r[k] for k in ('gibson_auc_low', 'procthor_auc_low') if r.get(k) is not None]
+            if r.get('stage') == 'prior' and scores and np.mean(scores) > best_score:
+                best, best_score = r['step'], float(np.mean(scores))
+    snapshot = os.path.join(args.run_dir, f'prior_step{best}.safetensors')
+    prior_cfg = json.loads(read_metadata(snapshot)['config'])
+    prior = load_goal_prior(snapshot, prior_cfg)
+    cfg, tokenizer, transformer, info = load_model(args.init)
+    cfg = {**cfg, **prior_cfg}
+    context = load_context_decoder(args.init, cfg)
+    out = args.output or os.path.join(args.run_dir, 'fastmap_prior.safetensors')
+    info = {**info, 'prior_from': os.path.basename(snapshot), 'prior_step': best,
+            'prior_val_auc_low': round(best_score, 4), 'prior_trained_on': 'exploration states of the train splits '
+            '(params/splits.yaml)'}
+    save_model(out, cfg, tokenizer, transformer, info, context=context, prior=prior)
+    print(f'wrote {out} (prior of step {best}, val AUC below 60% coverage {best_score:.3f}; '
+          f'{round(time.time() - t0)} s this invocation)')

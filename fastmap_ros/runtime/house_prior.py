@@ -1,0 +1,36 @@
+"""The goal prior (fastmap_ros.model.goal_prior) on a map of any size and resolution: resampled to
+the model's 5 cm cells, the whole map in one network call, and the probabilities returned in the
+input geometry. Several goals merge by the highest probability per cell."""
+import numpy as np
+import torch
+
+from fastmap_ros.model.goal_prior import features_for, upsample
+from fastmap_ros.model.layers import RESOLUTION_M
+from fastmap_ros.runtime.tiling import model_grid_shape, resample_index
+
+
+def _resample(stack: np.ndarray, shape: tuple, res_out: float, res_in: float) -> np.ndarray:
+    """(..., H, W) nearest-neighbour onto shape (h, w) cells of res_out metres."""
+    (h, w), (H, W) = shape, stack.shape[-2:]
+    if (h, w) == (H, W):
+        return stack
+    ry, rx = resample_index(h, res_out, res_in, H), resample_index(w, res_out, res_in, W)
+    return stack[..., ry, :][..., rx]
+
+
+@torch.no_grad()
+def category_probabilities(module, labels: np.ndarray, resolution: float) -> np.ndarray:
+    """float32 (categories, H, W) in 0..1: the probability that each cell lies within 0.5 m of goal
+    category c (at index c - 1) for a label grid (int, -1 unknown) of `resolution` metres a cell."""
+    labels = np.asarray(labels)
+    shape5 = model_grid_shape(labels.shape, resolution)
+    labels5 = _resample(labels, shape5, RESOLUTION_M, resolution)
+    x = torch.from_numpy(features_for(module, labels5))[None]
+    p5 = upsample(torch.sigmoid(module(x))[0].numpy(), shape5)
+    return np.ascontiguousarray(_resample(p5, labels.shape, resolution, RESOLUTION_M), np.float32)
+
+
+def prior_probabilities(module, labels: np.ndarray, goals, resolution: float) -> np.ndarray:
+    """float32 (H, W): category_probabilities of the most likely of `goals` (layer indices 1..15)."""
+    p = category_probabilities(module, labels, resolution)
+    return p[[int(g) - 1 for g in goals]].max(0)
