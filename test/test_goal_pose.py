@@ -145,3 +145,29 @@ def test_cells_and_world_coordinates_round_trip_on_a_turned_grid():
     assert math.isclose(row, 12, abs_tol=1e-9) and math.isclose(col, 7, abs_tol=1e-9)
     x0, y0, _ = cell_to_world(info, -0.5, -0.5)
     assert math.isclose(x0, 1.0, abs_tol=1e-9) and math.isclose(y0, -2.0, abs_tol=1e-9)
+
+
+def _two_frontier_corridor():
+    """A corridor seen in its middle, with unseen space at both ends; the robot nearer the left end."""
+    labels = np.full((12, 80), FLOOR, np.int8)
+    observed = np.zeros(labels.shape, bool)
+    observed[:, 20:60] = True
+    return observed, labels, (6, 30)
+
+
+def test_a_flat_or_faint_likelihood_gives_the_nearest_frontier_as_fbe_does():
+    observed, labels, robot = _two_frontier_corridor()
+    fbe = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot,
+                    ScoreWeights(gain_m=0.0, goal_dist=0.0)).pose
+    assert fbe.col == 20  # the near (left) end
+    for value in (0.0, 0.01, 0.3, 1.0):  # uninformative at any level: the same choice
+        flat = np.full(labels.shape, value, np.float32)
+        assert plan_goal(observed, labels, flat, [CHAIR], RES, robot).pose.col == fbe.col
+    # a faint hint at the far end is not worth the detour
+    faint = np.zeros(labels.shape, np.float32)
+    faint[:, 60:] = 0.02
+    assert plan_goal(observed, labels, faint, [CHAIR], RES, robot).pose.col == fbe.col
+    # a confident one is
+    sure = np.zeros(labels.shape, np.float32)
+    sure[:, 60:] = 0.9
+    assert plan_goal(observed, labels, sure, [CHAIR], RES, robot).pose.col == 59

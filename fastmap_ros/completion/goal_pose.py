@@ -263,5 +263,7 @@ def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights(
     """plan_goal on a fastmap_ros.completion.completer.CompletionResult (its published grids);
     robot_xy: the robot's (x, y) in the map's frame, or None."""
     robot = world_to_cell(result.info, *robot_xy) if robot_xy is not None else None
-    return plan_goal(result.observed, result.labels, result.goal_percent, result.goals,
+    # the likelihood before rounding to percent: small probabilities still rank
+    likelihood = result.goal_probability if result.goal_probability is not None else result.goal_percent
+    return plan_goal(result.observed, result.labels, likelihood, result.goals,
                      result.info.resolution, robot, weights)

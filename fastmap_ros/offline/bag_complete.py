@@ -42,8 +42,8 @@ from fastmap_ros.runtime.inference import FastMap
 PROG = 'python -m fastmap_ros bag'
 # the node's settings that the tool takes as options (same names, dashes for underscores)
 SETTINGS = ('input_format', 'input_topic', 'goal_topic', 'output_prefix', 'publish_layers', 'model_path',
-            'threads', 'backend', 'window_overlap', 'likelihood_smoothing', 'reuse_windows', 'max_cells',
-            'max_partial_sets')
+            'threads', 'backend', 'window_overlap', 'likelihood_smoothing', 'goal_likelihood', 'reuse_windows',
+            'max_cells', 'max_partial_sets')
 
 
 @dataclass
@@ -143,7 +143,7 @@ def complete_bag(args, model=None, log=None) -> dict:
                         use_context=not args.patch_decoder)
     completer = MapCompleter(model, overlap=args.window_overlap, smoothing=args.likelihood_smoothing,
                              publish_layers=args.publish_layers, max_cells=args.max_cells,
-                             reuse_windows=args.reuse_windows)
+                             reuse_windows=args.reuse_windows, likelihood=args.goal_likelihood)
     layer_names = completer.layer_names
     initial = parse_goal(args.goal, layer_names)
     prefix = '/' + args.output_prefix.strip('/') if args.output_prefix.strip('/') else ''

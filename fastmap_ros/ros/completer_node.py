@@ -160,8 +160,8 @@ class CompleterNode(Node):
             model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
             use_context=p['context_decoder'], overlap=p['window_overlap'],
             smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
-            max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
-            on_backend=self._on_backend))
+            max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], likelihood=p['goal_likelihood'],
+            background=True, on_backend=self._on_backend))
         try:
             self._set_up(p)
         except BaseException:
@@ -284,7 +284,8 @@ class CompleterNode(Node):
                      if model.preparing else '')
         self.get_logger().info(
             f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
-            f'backend={model.backend}{preparing}, decoder={self._decoder_name()}, threads={p["threads"]}; '
+            f'backend={model.backend}{preparing}, decoder={self._decoder_name()}, '
+            f'goal likelihood={self.completer.likelihood_in_use}, threads={p["threads"]}; '
             f'input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self._goal_topic} '
             f'(now {format_goal(self._goals, self.layer_names) or "none"}); '
@@ -332,6 +333,8 @@ class CompleterNode(Node):
                     self.completer.overlap = param.value
                 elif param.name == 'likelihood_smoothing':
                     self.completer.smoothing = param.value
+                elif param.name == 'goal_likelihood':
+                    self.completer.likelihood = param.value
                 elif param.name == 'context_decoder':
                     self.completer.model.use_context = bool(param.value)
                 elif param.name in SETTING_FIELDS:
@@ -552,6 +555,7 @@ class CompleterNode(Node):
                       'model': self.completer.model.name,
                       'backend': self.completer.model.backend,
                       'decoder': self._decoder_name(),
+                      'goal_likelihood': self.completer.likelihood_in_use,
                       'goal': format_goal(self._goals, self.layer_names),
                       'input_format': self.input_format}
         return values

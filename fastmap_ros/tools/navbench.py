@@ -32,12 +32,20 @@ from fastmap_ros.completion.colors import labels_to_rgb
 from fastmap_ros.completion.goal_pose import plan_goal, ScoreWeights, SETTING_FIELDS
 from fastmap_ros.training.splits import split_floors
 # the robot and its constants, part of navbench's interface (scripts and tests use them from here)
-from fastmap_ros.worlds.robot import (Agent, BUDGET_M, Episode, REPLAN_M, RES, SQRT2,  # noqa: F401
+from fastmap_ros.worlds.robot import (Agent, BUDGET_M, Episode, REPLAN_M, RES, SENSE_M, SQRT2,  # noqa: F401
                                       World)
 from msg_adapters import GridInfo
 
 MIN_START_M, MAX_START_M = 2.0, 30.0
 GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
+CATEGORIES = {'habitat': GOAL_LAYERS, 'all': tuple(range(1, 16))}
+# navbench's own choices varied, so that settings chosen on val do not fit one simulator:
+# name -> (categories, min start m, max start m, sensor range m)
+VARIATIONS = {'default': ('habitat', MIN_START_M, MAX_START_M, SENSE_M),
+              'all_categories': ('all', MIN_START_M, MAX_START_M, SENSE_M),
+              'far_starts': ('habitat', MAX_START_M, 1e9, SENSE_M),
+              'sensor_1.5m': ('habitat', MIN_START_M, MAX_START_M, 1.5),
+              'sensor_4m': ('habitat', MIN_START_M, MAX_START_M, 4.0)}
 MIN_GOAL_CELLS = 10
 POLICIES = ('fbe', 'fastmap', 'oracle')
 # the oracle's score: the path on to the true goal counted in full, the gain as before the score tuning
@@ -52,9 +60,11 @@ def load_worlds(dataset: str, split: str, path: str = None) -> list:
     return [World(n, f) for n, f in floors.items()]
 
 
-def make_episodes(worlds, count: int, seed: int = 0) -> list:
-    """count episodes, round-robin over the worlds: a goal category present and reachable, a start
-    on the main navigable component MIN_START_M..MAX_START_M (geodesic) from success."""
+def make_episodes(worlds, count: int, seed: int = 0, goal_layers=GOAL_LAYERS, min_start_m: float = MIN_START_M,
+                  max_start_m: float = MAX_START_M) -> list:
+    """count episodes, round-robin over the worlds: a goal category of goal_layers present and
+    reachable, a start on the main navigable component min_start_m..max_start_m (geodesic) from
+    success (fewer episodes where the floors have no such start)."""
     rng = np.random.default_rng(seed)
     episodes = []
     for i in range(count * 20):
@@ -62,12 +72,12 @@ def make_episodes(worlds, count: int, seed: int = 0) -> list:
             break
         w = i % len(worlds)
         world = worlds[w]
-        goals = [g for g in GOAL_LAYERS if world.goal_cells(g).sum() >= MIN_GOAL_CELLS]
+        goals = [g for g in goal_layers if world.goal_cells(g).sum() >= MIN_GOAL_CELLS]
         if not goals:
             continue
         goal = int(rng.choice(goals))
         d = world.success_field(goal)
-        ok = world.main & (d >= MIN_START_M) & (d <= MAX_START_M)
+        ok = world.main & (d >= min_start_m) & (d <= max_start_m)
         ys, xs = np.nonzero(ok)
         if not len(ys):
             continue
@@ -92,7 +102,7 @@ def _plans(policy, agents, completer, weights, context):
             labels = a.partial_labels()
             likelihood = np.zeros(labels.shape, np.float32)
             labels[box] = r.labels
-            likelihood[box] = r.goal_percent.astype(np.float32) / 100.0
+            likelihood[box] = r.goal_probability
             out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights))
         return out
     out = []
@@ -117,9 +127,10 @@ def _window(agent, context):
     return np.s_[y0:y0 + context, x0:x0 + context]
 
 
-def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(), context=0, progress=None):
+def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(), context=0, progress=None,
+               sense_m: float = SENSE_M):
     """-> [Agent] after every episode ended, in episode order (agents advance in lockstep)."""
-    agents = [Agent(worlds[e.world], e) for e in episodes]
+    agents = [Agent(worlds[e.world], e, sense_m=sense_m) for e in episodes]
     while True:
         active = [a for a in agents if not a.done]
         if not active:
@@ -189,14 +200,15 @@ def picture(runs: dict, worlds, episodes, path: str, count: int = 4, scale: int 
     return path
 
 
-def benchmark(worlds, episodes, policies, completer=None, weights=ScoreWeights(), context=0, progress=True):
+def benchmark(worlds, episodes, policies, completer=None, weights=ScoreWeights(), context=0, progress=True,
+              sense_m: float = SENSE_M):
     """-> ({policy: metrics}, {policy: [Agent]}, {policy: seconds})."""
     from tqdm import tqdm
     results, runs, seconds = {}, {}, {}
     for policy in policies:
         t0 = time.perf_counter()
         with tqdm(total=len(episodes), desc=policy, disable=not progress, leave=False) as bar:
-            runs[policy] = run_policy(policy, worlds, episodes, completer, weights, context, bar)
+            runs[policy] = run_policy(policy, worlds, episodes, completer, weights, context, bar, sense_m)
         seconds[policy] = time.perf_counter() - t0
         results[policy] = metrics(runs[policy])
     return results, runs, seconds
@@ -211,13 +223,17 @@ def main(argv=None):
     ap.add_argument('--episodes', type=int, default=50)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--policies', default=','.join(POLICIES))
+    ap.add_argument('--variation', choices=tuple(VARIATIONS), default='default',
+                    help='navbench\'s own choices: ' + '; '.join(
+                        f'{k}: {v[0]} categories, starts {v[1]:g}-{v[2]:g} m, sensor {v[3]:g} m'
+                        for k, v in VARIATIONS.items()).replace('1e+09', 'any'))
     ap.add_argument('--context-cells', type=int, default=0,
                     help='cells of the square around the agent given to the model; 0 = the whole map (default)')
     ap.add_argument('--picture', default='navbench.png', help='PNG of the first episodes (default navbench.png)')
     ap.add_argument('--no-progress', action='store_true')
     score = list(SETTING_FIELDS)  # the goal pose's score settings, as the node reads them
     settings.add_options(ap, ['model_path', 'threads', 'backend', 'context_decoder', 'window_overlap',
-                              'likelihood_smoothing'] + score,
+                              'likelihood_smoothing', 'goal_likelihood'] + score,
                          model_path={'help': 'model .safetensors (default: the shipped one)'})
     args = ap.parse_args(argv)
     settings.check_args(ap, args, ['threads', 'window_overlap', 'likelihood_smoothing'] + score)
@@ -226,20 +242,23 @@ def main(argv=None):
         ap.error(f'--policies: one or more of {", ".join(POLICIES)}')
     weights = goal_weights(args)
     worlds = load_worlds(args.dataset, args.split, args.data)
-    episodes = make_episodes(worlds, args.episodes, args.seed)
+    categories, min_start, max_start, sense_m = VARIATIONS[args.variation]
+    episodes = make_episodes(worlds, args.episodes, args.seed, CATEGORIES[categories], min_start, max_start)
     completer = None
     if 'fastmap' in policies:
         from fastmap_ros.completion.completer import MapCompleter
         completer = MapCompleter(model_path=args.model_path or None, threads=args.threads, backend=args.backend,
                                  use_context=args.context_decoder, overlap=args.window_overlap,
-                                 smoothing=args.likelihood_smoothing)
+                                 smoothing=args.likelihood_smoothing, likelihood=args.goal_likelihood)
     t0 = time.perf_counter()
     results, runs, seconds = benchmark(worlds, episodes, policies, completer, weights, args.context_cells,
-                                       not args.no_progress)
-    print(f'{args.dataset} {args.split}: {len(episodes)} episodes on {len(worlds)} maps, seed {args.seed}; '
+                                       not args.no_progress, sense_m)
+    print(f'{args.dataset} {args.split} ({args.variation}): {len(episodes)} episodes on {len(worlds)} maps, '
+          f'seed {args.seed}; '
           f'gain_m={weights.gain_m} radius_m={weights.radius_m} gain_stat={weights.gain_stat} '
           f'goal_dist={weights.goal_dist} '
-          f'smoothing={args.likelihood_smoothing} context={args.context_cells or "whole map"}')
+          f'smoothing={args.likelihood_smoothing} likelihood={args.goal_likelihood} '
+          f'context={args.context_cells or "whole map"}')
     print(table(results))
     print('seconds: ' + ', '.join(f'{p} {s:.0f}' for p, s in seconds.items())
           + f'; total {time.perf_counter() - t0:.0f}')

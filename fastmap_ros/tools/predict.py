@@ -5,8 +5,11 @@ import os
 
 import numpy as np
 
+from msg_adapters import layers_to_labels
+
 from fastmap_ros import settings
-from fastmap_ros.model.layers import NUM_LAYERS, WINDOW
+from fastmap_ros.model.layers import NUM_LAYERS, RESOLUTION_M, WINDOW
+from fastmap_ros.runtime.house_prior import prior_probabilities
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 
 
@@ -24,7 +27,9 @@ def read_input(path: str) -> dict:
     return data
 
 
-def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, batch=16):
+def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, batch=16,
+                   likelihood_source: str = settings.default('goal_likelihood')):
+    """likelihood_source: as the node's goal_likelihood (a model without a goal prior: marginal)."""
     probs = np.empty(layers.shape, np.float16)
     likelihood = np.empty(observed.shape, np.float32)
     for s in range(0, len(goals), batch):
@@ -32,6 +37,15 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
                                       conditional=conditional)
         probs[s:s + batch] = p
         likelihood[s:s + batch] = g
+    if model.prior is not None and likelihood_source != 'marginal':
+        for i, goal in enumerate(goals):
+            if goal < 1:
+                continue
+            seen = layers_to_labels(layers[i].astype(np.float32))
+            labels = np.where(observed[i], seen, -1)
+            prior = prior_probabilities(model.prior, labels, (int(goal),), RESOLUTION_M)
+            unseen = prior if likelihood_source == 'prior' else np.sqrt(prior * np.clip(likelihood[i], 0, 1))
+            likelihood[i] = np.where(observed[i], likelihood[i], unseen)
     return probs, likelihood
 
 
@@ -46,14 +60,15 @@ def main(argv=None):
     ap.add_argument('--patch-decoder', action='store_true',
                     help="decode with the tokenizer's patch decoder only, as the paper (default: the model's "
                          'context decoder where it has one, as the node)')
-    settings.add_options(ap, ('threads', 'backend'))
+    settings.add_options(ap, ('threads', 'backend', 'goal_likelihood'))
     args = ap.parse_args(argv)
     settings.check_args(ap, args, ('threads', 'backend'))
     data = read_input(args.input)
     model = FastMap(args.model, threads=args.threads, decode=args.decode, backend=args.backend,
                     use_context=not args.patch_decoder)
     probs, likelihood = predict_arrays(model, data['layers'], data['observed'].astype(bool),
-                                       data['goal'].astype(np.int64), not args.unconditional, args.batch)
+                                       data['goal'].astype(np.int64), not args.unconditional, args.batch,
+                                       args.goal_likelihood)
     out_dir = os.path.dirname(os.path.abspath(args.output))
     os.makedirs(out_dir, exist_ok=True)
     np.savez_compressed(args.output, layers=probs, goal_likelihood=likelihood)

@@ -9,9 +9,12 @@
 
 Each step: a batch of states (half Gibson, half ProcTHOR; states below 60% coverage drawn twice as
 often), each turned by a random multiple of 90 degrees and flipped, cropped to crop x crop prior
-cells; binary cross-entropy on the prior cells not yet seen. Every `val_every` steps the AUC on the
-val states (the same measure as scripts/likelihood_auc.py) goes to RUN_DIR/train_log.jsonl and the
-weights to RUN_DIR/prior_step<N>.safetensors; RUN_DIR/prior_state.pt resumes the run.
+cells; binary cross-entropy on the prior cells not yet seen, those outside the home (no layer in
+the true map) weighted outside_weight: the measure ranks cells inside the home, and a full weight
+outside taught the network that far from the seen region means unlikely (val AUC below chance).
+Every `val_every` steps the AUC on the val states (the same measure as scripts/likelihood_auc.py)
+goes to RUN_DIR/train_log.jsonl and the weights to RUN_DIR/prior_step<N>.safetensors;
+RUN_DIR/prior_state.pt resumes the run.
 """
 import glob
 import os
@@ -40,6 +43,7 @@ class PriorTrainConfig:
     lr: float = 2e-3
     weight_decay: float = 1e-4
     low_coverage_weight: float = 2.0  # states below LOW_COVERAGE drawn this much more often
+    outside_weight: float = 0.1  # loss weight of unseen cells outside the home
     val_every: int = 250
     val_states: int = 240  # val states per dataset (evenly spaced), for the curve
     seed: int = 0
@@ -51,7 +55,7 @@ class StateSet:
     def __init__(self, dataset: str, split: str, states_dir: str = STATES, distances: bool = True):
         self.distances = distances
         floors = split_floors(dataset, split)
-        self.worlds, self.targets, self.observed, self.coverage, self.index = [], [], [], [], []
+        self.worlds, self.targets, self.home, self.observed, self.coverage, self.index = [], [], [], [], [], []
         for name, layers in floors.items():
             path = os.path.join(states_dir, dataset, split, f'{name}.npz')
             if not os.path.exists(path):
@@ -63,6 +67,7 @@ class StateSet:
             k = len(self.worlds)
             self.worlds.append(w)
             self.targets.append(prior_targets(w.labels))
+            self.home.append(prior_features(w.labels)[1:].sum(0) > 0)
             self.observed.append(obs)
             self.coverage.append(cov)
             self.index += [(k, i) for i in range(len(obs))]
@@ -71,13 +76,15 @@ class StateSet:
     def __len__(self):
         return len(self.index)
 
-    def inputs(self, j: int):
-        """(features (17, h, w), targets (15, h, w) bool, unseen (h, w) bool) of state j."""
+    def inputs(self, j: int, outside_weight: float = 1.0):
+        """(features (C, h, w), targets (15, h, w) bool, loss weights (h, w)) of state j: 1 on the
+        unseen prior cells of the home, outside_weight on the unseen ones outside it."""
         k, i = self.index[j]
         w, obs = self.worlds[k], self.observed[k][i]
         labels = np.where(obs, w.labels, -1)
         x = prior_features(labels, distances=self.distances)
-        return x, self.targets[k], x[0] < 0.5
+        weight = (x[0] < 0.5) * np.where(self.home[k], 1.0, outside_weight)
+        return x, self.targets[k], weight.astype(np.float32)
 
 
 def _augment(arrays, rng, crop):
@@ -104,7 +111,7 @@ def batch(sets, rng, tc: PriorTrainConfig):
         s = sets[b % len(sets)]
         p = np.where(s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
         j = int(rng.choice(len(s), p=p / p.sum()))
-        x, y, m = s.inputs(j)
+        x, y, m = s.inputs(j, tc.outside_weight)
         x, y, m = _augment([x, y, m[None]], rng, tc.crop)
         xs.append(x)
         ys.append(y)
@@ -113,9 +120,9 @@ def batch(sets, rng, tc: PriorTrainConfig):
     return t[0].float(), t[1].float(), t[2].float()
 
 
-def loss_fn(logits, target, unseen):
+def loss_fn(logits, target, weight):
     bce = F.binary_cross_entropy_with_logits(logits, target, reduction='none')
-    return (bce * unseen).sum() / (unseen.sum() * logits.shape[1]).clamp(min=1)
+    return (bce * weight).sum() / (weight.sum() * logits.shape[1]).clamp(min=1)
 
 
 def validate(module, s: StateSet, count: int) -> dict:

@@ -69,6 +69,14 @@ def _ray_offsets(radius_cells: float, count: int = 720) -> np.ndarray:
 
 
 RAYS = _ray_offsets(SENSE_M / RES)
+_RAYS = {SENSE_M: RAYS}
+
+
+def rays(sense_m: float) -> np.ndarray:
+    """The ray offsets of a sensor of range sense_m (made once per range)."""
+    if sense_m not in _RAYS:
+        _RAYS[sense_m] = _ray_offsets(sense_m / RES)
+    return _RAYS[sense_m]
 
 
 @dataclass
@@ -91,6 +99,7 @@ class Agent:
     success: bool = False
     plans: int = 0
     budget_m: float = BUDGET_M
+    sense_m: float = SENSE_M
 
     def __post_init__(self):
         self.pos = tuple(self.episode.start)
@@ -100,7 +109,7 @@ class Agent:
 
     def observe(self):
         H, W = self.world.shape
-        cells = RAYS + np.array(self.pos)
+        cells = rays(self.sense_m) + np.array(self.pos)
         inside = (cells[..., 0] >= 0) & (cells[..., 0] < H) & (cells[..., 1] >= 0) & (cells[..., 1] < W)
         cy, cx = np.clip(cells[..., 0], 0, H - 1), np.clip(cells[..., 1], 0, W - 1)
         through = self.world.navigable[cy, cx] & inside
