@@ -6,13 +6,29 @@ This module imports nothing of the package, so every layer may read it.
 """
 from dataclasses import dataclass
 
-INPUT_TOPIC = '/fastmap/semantic_map'
-GOAL_TOPIC = '/fastmap/goal'
-OUTPUT_PREFIX = '/fastmap'
+# The node's default names are relative (as nav2's are), so a namespace (`-r __ns:=/robot1`, a launch
+# file's) moves every topic and the service; in the root namespace they resolve to /fastmap/...,
+# the names that bags and the offline tools use (absolute()).
+INPUT_TOPIC_NAME = 'fastmap/semantic_map'
+GOAL_TOPIC_NAME = 'fastmap/goal'
+OUTPUT_PREFIX_NAME = 'fastmap'
+ROBOT_POSE_TOPIC_NAME = 'fastmap/robot_pose'
+
+
+def absolute(name: str) -> str:
+    """A node's relative name as it resolves in the root namespace ('fastmap/goal' -> '/fastmap/goal');
+    what the offline tools use, since a bag's topics are fully qualified."""
+    return name if name.startswith('/') else '/' + name
+
+
+INPUT_TOPIC = absolute(INPUT_TOPIC_NAME)
+GOAL_TOPIC = absolute(GOAL_TOPIC_NAME)
+OUTPUT_PREFIX = absolute(OUTPUT_PREFIX_NAME)
 BACKENDS = ('auto', 'torch', 'torch-bf16', 'onnx', 'onnx-int8')
 INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = ('volatile', 'transient_local')
 GAIN_STATS = ('max', 'mean')
+ROBOT_POSE_TYPES = ('auto', 'PoseStamped', 'PoseWithCovarianceStamped', 'Odometry')
 
 
 @dataclass(frozen=True)
@@ -50,9 +66,11 @@ SETTINGS = (
     Setting('input_format', 'labels',
             'labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one '
             '0..100 percent grid per layer on input_topic/<layer>.', choices=INPUT_FORMATS),
-    Setting('input_topic', INPUT_TOPIC, 'Input map topic (or the layer topics\' prefix).'),
-    Setting('goal_topic', GOAL_TOPIC, 'std_msgs/String goal category names.'),
-    Setting('output_prefix', OUTPUT_PREFIX, 'Prefix of the output topics and the service.'),
+    Setting('input_topic', INPUT_TOPIC_NAME,
+            "Input map topic (or the layer topics' prefix); relative names resolve in the node's namespace."),
+    Setting('goal_topic', GOAL_TOPIC_NAME, 'std_msgs/String goal category names.'),
+    Setting('output_prefix', OUTPUT_PREFIX_NAME,
+            "Prefix of the output topics and the service; relative: in the node's namespace."),
     Setting('input_durability', 'volatile',
             'Input QoS durability: volatile, or transient_local for latched map publishers.',
             choices=DURABILITIES, node_only=True),
@@ -75,9 +93,28 @@ SETTINGS = (
             'Publish goal_pose (geometry_msgs/PoseStamped: where to drive to find the goal) and '
             'frontiers (geometry_msgs/PoseArray, best first) with each completion that has a goal.',
             node_only=True),
-    Setting('robot_pose_topic', '/fastmap/robot_pose',
-            'Optional geometry_msgs/PoseStamped of the robot in the map frame; goal poses are ranked by '
-            'path length from it (without it: from the most likely goal region).', node_only=True),
+    Setting('robot_pose_topic', ROBOT_POSE_TOPIC_NAME,
+            "Optional pose of the robot in the map frame (robot_pose_type); goal poses are ranked by path "
+            'length from it (without it: from the most likely goal region).', node_only=True),
+    Setting('robot_pose_type', 'auto',
+            "Message type on robot_pose_topic: PoseStamped, PoseWithCovarianceStamped (AMCL's amcl_pose, "
+            "slam_toolbox's pose), Odometry (robot_localization), or auto (the type its first publisher "
+            'offers).', choices=ROBOT_POSE_TYPES, node_only=True),
+    Setting('robot_pose_timeout_s', 5.0,
+            'A robot pose whose header stamp is older than this (node clock, so use_sim_time applies) is '
+            'not used; 0 = never stale.', lo=0.0, hi=3600.0, runtime=True, node_only=True),
+    Setting('goal_pose_min_change_m', 0.5,
+            'goal_pose is published again only when it moves more than this, or the goal or the goal '
+            'status (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate.',
+            lo=0.0, hi=100.0, runtime=True, node_only=True),
+    Setting('occupancy_free_thresh', 0.25,
+            'completed_occupancy: an unobserved, completed cell whose occupancy probability (1 - floor '
+            'probability) is below this is free (0), as map_server\'s free_thresh.',
+            lo=0.0, hi=1.0, runtime=True, node_only=True),
+    Setting('occupancy_occupied_thresh', 0.65,
+            'completed_occupancy: above this occupancy probability a completed cell is occupied (100); '
+            'between the two thresholds unknown (-1), as map_server\'s occupied_thresh.',
+            lo=0.0, hi=1.0, runtime=True, node_only=True),
     Setting('goal_gain_m', 20.0,
             'Goal pose score: metres of path that a frontier with a certain goal within '
             'goal_gain_radius_m is worth.', lo=0.0, hi=100.0, runtime=True),
@@ -138,13 +175,14 @@ def check_args(ap, args, names):
             ap.error(str(e).replace(name, option(name), 1))
 
 
-def params_yaml(node_name: str = 'completer') -> str:
+def params_yaml(node_name: str = '/**') -> str:
     """params/completer.yaml as generated from SETTINGS (`python -m fastmap_ros.settings`)."""
     import json
     import textwrap
     lines = ['# Parameters of the `completer` node with their defaults, generated from fastmap_ros/settings.py',
              '# (python -m fastmap_ros.settings > params/completer.yaml). Everything here is optional:',
              '#   ros2 run fastmap_ros completer --ros-args --params-file params/completer.yaml',
+             '# Keyed /** as nav2\'s files are: it applies under any namespace and node name.',
              f'{node_name}:', '  ros__parameters:']
     for s in SETTINGS:
         bounds = f' Range {s.lo}..{s.hi}.' if s.lo is not None else ''

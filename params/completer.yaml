@@ -1,7 +1,8 @@
 # Parameters of the `completer` node with their defaults, generated from fastmap_ros/settings.py
 # (python -m fastmap_ros.settings > params/completer.yaml). Everything here is optional:
 #   ros2 run fastmap_ros completer --ros-args --params-file params/completer.yaml
-completer:
+# Keyed /** as nav2's files are: it applies under any namespace and node name.
+/**:
   ros__parameters:
     # FastMap model (.safetensors); empty: the shipped default.
     model_path: ""
@@ -19,12 +20,12 @@ completer:
     # labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one 0..100
     # percent grid per layer on input_topic/<layer>. One of: labels, layers.
     input_format: "labels"
-    # Input map topic (or the layer topics' prefix).
-    input_topic: "/fastmap/semantic_map"
+    # Input map topic (or the layer topics' prefix); relative names resolve in the node's namespace.
+    input_topic: "fastmap/semantic_map"
     # std_msgs/String goal category names.
-    goal_topic: "/fastmap/goal"
-    # Prefix of the output topics and the service.
-    output_prefix: "/fastmap"
+    goal_topic: "fastmap/goal"
+    # Prefix of the output topics and the service; relative: in the node's namespace.
+    output_prefix: "fastmap"
     # Input QoS durability: volatile, or transient_local for latched map publishers. One of: volatile,
     # transient_local.
     input_durability: "volatile"
@@ -48,9 +49,28 @@ completer:
     # Publish goal_pose (geometry_msgs/PoseStamped: where to drive to find the goal) and frontiers
     # (geometry_msgs/PoseArray, best first) with each completion that has a goal.
     publish_goal_pose: true
-    # Optional geometry_msgs/PoseStamped of the robot in the map frame; goal poses are ranked by path
+    # Optional pose of the robot in the map frame (robot_pose_type); goal poses are ranked by path
     # length from it (without it: from the most likely goal region).
-    robot_pose_topic: "/fastmap/robot_pose"
+    robot_pose_topic: "fastmap/robot_pose"
+    # Message type on robot_pose_topic: PoseStamped, PoseWithCovarianceStamped (AMCL's amcl_pose,
+    # slam_toolbox's pose), Odometry (robot_localization), or auto (the type its first publisher
+    # offers). One of: auto, PoseStamped, PoseWithCovarianceStamped, Odometry.
+    robot_pose_type: "auto"
+    # A robot pose whose header stamp is older than this (node clock, so use_sim_time applies) is not
+    # used; 0 = never stale. Range 0.0..3600.0. Settable at runtime.
+    robot_pose_timeout_s: 5.0
+    # goal_pose is published again only when it moves more than this, or the goal or the goal status
+    # (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate. Range
+    # 0.0..100.0. Settable at runtime.
+    goal_pose_min_change_m: 0.5
+    # completed_occupancy: an unobserved, completed cell whose occupancy probability (1 - floor
+    # probability) is below this is free (0), as map_server's free_thresh. Range 0.0..1.0. Settable at
+    # runtime.
+    occupancy_free_thresh: 0.25
+    # completed_occupancy: above this occupancy probability a completed cell is occupied (100);
+    # between the two thresholds unknown (-1), as map_server's occupied_thresh. Range 0.0..1.0.
+    # Settable at runtime.
+    occupancy_occupied_thresh: 0.65
     # Goal pose score: metres of path that a frontier with a certain goal within goal_gain_radius_m is
     # worth. Range 0.0..100.0. Settable at runtime.
     goal_gain_m: 20.0

@@ -14,6 +14,7 @@ import numpy as np
 from msg_adapters import (DataLengthError, fill_grid, GeometryError, grid_info, grid_values,
                           labels_to_layers, LayerMismatchError, layers_to_labels, probs_to_percent,
                           stack_layer_grids)
+from msg_adapters.labels import FLOOR_LAYER
 
 from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
@@ -59,6 +60,7 @@ class CompletionResult:
     goals: tuple = ()
     observed: object = None  # bool (H, W): the input's observed cells
     timings: dict = field(default_factory=dict)  # adapters_ms (all but the model), model_ms, post_ms, total_ms
+    floor_percent: object = None  # int8 (H, W) 0..100: the completion's floor probability (completed_occupancy)
 
     def grids(self, layer_names) -> dict:
         """Output grids keyed by topic name relative to the output prefix."""
@@ -245,4 +247,5 @@ class MapCompleter:
         total = _ms(t0)
         timings = {'adapters_ms': total - model_ms, 'model_ms': model_ms,
                    'post_ms': post_ms, 'total_ms': total}
-        return CompletionResult(labels, goal_percent, layer_percent, info, goals, observed, timings)
+        return CompletionResult(labels, goal_percent, layer_percent, info, goals, observed, timings,
+                                probs_to_percent(probs[FLOOR_LAYER]))

@@ -6,6 +6,8 @@ from msg_adapters import EMPTY, UNKNOWN
 
 COMPLETED_MAP = 'completed_map'
 GOAL_LIKELIHOOD = 'goal_likelihood'
+COMPLETED_OCCUPANCY = 'completed_occupancy'  # the node only: 0 free, 100 occupied, -1 unknown
+GOAL_STATUS = 'goal_status'  # the node only: JSON, seen / exploring / none
 
 
 def layer_topic_name(name: str) -> str:

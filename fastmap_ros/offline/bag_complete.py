@@ -133,6 +133,9 @@ def complete_bag(args, model=None, log=None) -> dict:
     -> summary counts. Raises BagError, GoalError, ModelFileError or ValueError (bad settings)."""
     log = log or (lambda text: tqdm.write(f'{PROG}: {text}', file=sys.stderr))
     t0 = time.perf_counter()
+    # the node's relative default names, as they resolve in the root namespace (bag topics are absolute)
+    args = argparse.Namespace(**{**vars(args), 'input_topic': settings.absolute(args.input_topic),
+                                 'goal_topic': settings.absolute(args.goal_topic)})
     in_path, out_path = Path(args.input), Path(args.output)
     if in_path.exists() and out_path.exists() and in_path.resolve() == out_path.resolve():
         raise BagError('OUT must not be IN')
