@@ -139,7 +139,7 @@ def test_params_file_lists_the_declared_defaults(ros):
     import yaml
     path = os.path.join(os.path.dirname(__file__), '..', 'params', 'completer.yaml')
     with open(path) as f:
-        params = yaml.safe_load(f)['completer']['ros__parameters']
+        params = yaml.safe_load(f)['/**']['ros__parameters']
     node = ros.labels_node
     for name, value in params.items():
         if name != 'threads':  # the tests run on one thread

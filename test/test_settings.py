@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def test_params_file_is_generated_from_the_settings():
     text = (ROOT / 'params' / 'completer.yaml').read_text()
     assert text == settings.params_yaml(), 'regenerate: python -m fastmap_ros.settings > params/completer.yaml'
-    params = yaml.safe_load(text)['completer']['ros__parameters']
+    params = yaml.safe_load(text)['/**']['ros__parameters']  # any namespace and node name
     assert params == {s.name: s.default for s in settings.SETTINGS}
 
 

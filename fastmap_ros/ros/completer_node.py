@@ -21,6 +21,7 @@ for good.
 import dataclasses
 import array
 import json
+import logging
 import math
 import os
 import sys
@@ -30,8 +31,8 @@ import traceback
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped
-from nav_msgs.msg import OccupancyGrid
+from geometry_msgs.msg import Pose, PoseArray, PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -44,15 +45,17 @@ from rclpy.task import Future
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from msg_adapters import MapFormatError
+from msg_adapters import fill_grid, labels_to_occupancy, MapFormatError
 
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb, percent_to_rgb
 from fastmap_ros.completion.completer import MapCompleter
-from fastmap_ros.completion.goal_pose import cell_to_world, plan_for_result, ScoreWeights, SETTING_FIELDS
+from fastmap_ros.completion.goal_pose import (cell_to_world, plan_for_result, ScoreWeights, SETTING_FIELDS,
+                                              world_to_cell)
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
 from fastmap_ros.completion.layer_sets import LayerSets
-from fastmap_ros.completion.topics import COMPLETED_MAP, layer_topic_name, layer_topics, layers_description
+from fastmap_ros.completion.topics import (COMPLETED_MAP, COMPLETED_OCCUPANCY, GOAL_STATUS, layer_topic_name,
+                                           layer_topics, layers_description)
 
 DURABILITIES = {'volatile': DurabilityPolicy.VOLATILE,
                 'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
@@ -62,6 +65,16 @@ MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remember
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
+
+# robot_pose_type -> (message class, the pose in it)
+POSE_TYPES = {'PoseStamped': (PoseStamped, lambda m: m.pose),
+              'PoseWithCovarianceStamped': (PoseWithCovarianceStamped, lambda m: m.pose.pose),
+              'Odometry': (Odometry, lambda m: m.pose.pose)}
+POSE_TYPE_NAMES = {f'{cls.__module__.split(".")[0]}/msg/{name}': name for name, (cls, _) in POSE_TYPES.items()}
+# best effort takes reliable and best-effort publishers alike (odometry is often best effort)
+POSE_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+GOAL_STATES = ('seen', 'exploring', 'none')
 
 OUTPUT_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -143,6 +156,29 @@ def _error_key(e: BaseException) -> tuple:
     return (type(e).__name__,) + where
 
 
+class RosLogHandler(logging.Handler):
+    """Python logging records (the package's loggers: backends, ONNX Runtime preparation) to a node's
+    logger, so they reach /rosout and rqt_console as well as the console."""
+
+    LEVELS = ((logging.CRITICAL, 'fatal'), (logging.ERROR, 'error'), (logging.WARNING, 'warning'),
+              (logging.INFO, 'info'), (logging.NOTSET, 'debug'))
+
+    def __init__(self, node_logger):
+        super().__init__()
+        self.node_logger = node_logger
+
+    def emit(self, record):
+        try:
+            text = self.format(record)
+            name = next(name for level, name in self.LEVELS if record.levelno >= level)
+            getattr(self.node_logger, name)(text)
+        except Exception:  # e.g. the context is shut down: /rosout is gone, say it on stderr
+            self.handleError(record)
+
+
+PACKAGE_LOGGER = 'fastmap_ros'  # the Python logger the package's modules log to
+
+
 def make_executor(context=None) -> SingleThreadedExecutor:
     """The executor to spin a CompleterNode with (see the module's docstring for why single)."""
     return SingleThreadedExecutor(context=context)
@@ -154,17 +190,27 @@ class CompleterNode(Node):
         """model: an already loaded fastmap_ros.runtime.inference.FastMap to use instead of model_path
         (tests share one); kwargs go to rclpy.node.Node (parameter_overrides, context, ...)."""
         super().__init__(node_name, **kwargs)
-        p = self._declare_startup_parameters()
-        self._owns_model = model is None
-        self.completer = self._start_worker(lambda: MapCompleter(
-            model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
-            use_context=p['context_decoder'], overlap=p['window_overlap'],
-            smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
-            max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
-            on_backend=self._on_backend))
+        self._log_handler = RosLogHandler(self.get_logger())
+        package_log = logging.getLogger(PACKAGE_LOGGER)
+        if package_log.level == logging.NOTSET:
+            package_log.setLevel(logging.INFO)  # its info lines (backend decisions) reach /rosout too
+        package_log.addHandler(self._log_handler)
+        try:
+            p = self._declare_startup_parameters()
+            self._owns_model = model is None
+            self.completer = self._start_worker(lambda: MapCompleter(
+                model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
+                use_context=p['context_decoder'], overlap=p['window_overlap'],
+                smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
+                max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
+                on_backend=self._on_backend))
+        except BaseException:
+            package_log.removeHandler(self._log_handler)
+            raise
         try:
             self._set_up(p)
         except BaseException:
+            package_log.removeHandler(self._log_handler)
             self._abandon.set()  # the worker thread ends without serving
             self._go.set()
             raise
@@ -223,6 +269,7 @@ class CompleterNode(Node):
         self._timings = {}
         self._latency_ms = float('nan')
         self._throttle = _Throttle()
+        self._goal_state = 'none'
 
         prefix = p['output_prefix'].rstrip('/')
         self._out = lambda name: f'{prefix}/{name}' if prefix else name
@@ -230,6 +277,13 @@ class CompleterNode(Node):
             OccupancyGrid, self._out(COMPLETED_MAP), OUTPUT_QOS)}
         self._outputs['goal_likelihood'] = self.create_publisher(
             OccupancyGrid, self._out('goal_likelihood'), OUTPUT_QOS)
+        # a standard occupancy grid of the completion, for RViz's Map display and nav2 costmaps
+        self._outputs[COMPLETED_OCCUPANCY] = self.create_publisher(
+            OccupancyGrid, self._out(COMPLETED_OCCUPANCY), OUTPUT_QOS)
+        self._occupancy = (p['occupancy_free_thresh'], p['occupancy_occupied_thresh'])
+        if self._occupancy[0] > self._occupancy[1]:
+            raise ValueError(f'occupancy_free_thresh ({self._occupancy[0]}) must not exceed '
+                             f'occupancy_occupied_thresh ({self._occupancy[1]})')
         if self.completer.publish_layers:
             for name in self.layer_names:
                 topic = f'{COMPLETED_MAP}/{layer_topic_name(name)}'
@@ -241,12 +295,22 @@ class CompleterNode(Node):
         if p['publish_goal_pose']:
             self._guidance['goal_pose'] = self.create_publisher(PoseStamped, self._out('goal_pose'), OUTPUT_QOS)
             self._guidance['frontiers'] = self.create_publisher(PoseArray, self._out('frontiers'), OUTPUT_QOS)
+            self._guidance[GOAL_STATUS] = self.create_publisher(String, self._out(GOAL_STATUS), OUTPUT_QOS)
         if p['publish_images']:
             for name in (COMPLETED_MAP, 'goal_likelihood'):
                 self._guidance[f'{name}/image'] = self.create_publisher(Image, self._out(f'{name}/image'), OUTPUT_QOS)
         self._weights = ScoreWeights().with_settings(p)
-        self._robot = None  # (frame_id, x, y) of the latest robot pose
-        self.create_subscription(PoseStamped, p['robot_pose_topic'], self._on_robot_pose, 10)
+        self._robot = None  # (frame_id, x, y, stamp in ns) of the latest robot pose
+        self._robot_timeout_s = p['robot_pose_timeout_s']
+        self._pose_min_change_m = p['goal_pose_min_change_m']
+        self._sent_goal = None  # (goals, state, x, y) of the last goal_pose published
+        self._robot_topic = self.resolve_topic_name(p['robot_pose_topic'])
+        self._robot_type = None  # the robot_pose_type subscribed (auto: once a publisher shows its type)
+        self._robot_sub = None
+        if p['robot_pose_type'] != 'auto':
+            self._subscribe_robot_pose(p['robot_pose_type'])
+        else:
+            self._robot_probe = self.create_timer(0.5, self._probe_robot_pose_type)
 
         input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
                                reliability=ReliabilityPolicy.RELIABLE,
@@ -273,30 +337,32 @@ class CompleterNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._layers_pub.publish(String(data=json.dumps(layers_description(self.layer_names))))
-        inputs_text = (p['input_topic'] if self.input_format == 'labels'
-                       else f'{p["input_topic"]}/<layer> ({len(self._input_topics)} layer grids)')
-        outputs = ', '.join([self._out(COMPLETED_MAP), self._out('goal_likelihood')]
-                            + ([self._out(COMPLETED_MAP + '/<layer>')]
-                               if self.completer.publish_layers else [])
-                            + [self._out(name) for name in self._guidance]
-                            + [self._out('layers'), '/diagnostics'])
+        full = self.output_topic  # the log names topics as resolved in the node's namespace
+        input_topic = self.resolve_topic_name(p['input_topic'])
+        inputs_text = (input_topic if self.input_format == 'labels'
+                       else f'{input_topic}/<layer> ({len(self._input_topics)} layer grids)')
+        outputs = ', '.join([full(COMPLETED_MAP), full('goal_likelihood'), full(COMPLETED_OCCUPANCY)]
+                            + ([full(COMPLETED_MAP) + '/<layer>'] if self.completer.publish_layers else [])
+                            + [full(name) for name in self._guidance]
+                            + [full('layers'), '/diagnostics'])
         preparing = (f' (preparing {model.preparing} in the background)'
                      if model.preparing else '')
         self.get_logger().info(
             f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
             f'backend={model.backend}{preparing}, decoder={self._decoder_name()}, threads={p["threads"]}; '
             f'input {self.input_format} on {inputs_text} '
-            f'({p["input_durability"]}), goal on {self._goal_topic} '
-            f'(now {format_goal(self._goals, self.layer_names) or "none"}); '
-            f'output {outputs}; service {self._out("complete")}')
+            f'({p["input_durability"]}), goal on {self.resolve_topic_name(self._goal_topic)} '
+            f'(now {format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot_topic} '
+            f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}')
 
     def _on_backend(self, name):
         """The background preparation of the backend finished (called from its thread)."""
         self.get_logger().info(f'backend={name} from now on')
 
     def output_topic(self, name: str) -> str:
-        """Full name of an output topic or service, e.g. 'completed_map' -> '/fastmap/completed_map'."""
-        return self._out(name)
+        """Full name of an output topic or service, e.g. 'completed_map' -> '/fastmap/completed_map'
+        (in namespace /r1: '/r1/fastmap/completed_map')."""
+        return self.resolve_topic_name(self._out(name))
 
     @property
     def output_names(self) -> list:
@@ -325,6 +391,14 @@ class CompleterNode(Node):
                     settings.BY_NAME[param.name].check(param.value)
                 if param.name == 'goal':
                     parse_goal(param.value, self.layer_names)
+            given = {param.name: param.value for param in params}
+            with self._lock:
+                free, occupied = self._occupancy
+            free = given.get('occupancy_free_thresh', free)
+            occupied = given.get('occupancy_occupied_thresh', occupied)
+            if free > occupied:
+                raise ValueError(f'occupancy_free_thresh ({free}) must not exceed occupancy_occupied_thresh '
+                                 f'({occupied})')
             for param in params:
                 if param.name == 'goal':
                     self._set_goal(param.value)
@@ -336,6 +410,17 @@ class CompleterNode(Node):
                     self.completer.model.use_context = bool(param.value)
                 elif param.name in SETTING_FIELDS:
                     self._weights = self._weights.with_settings({param.name: param.value})
+                elif param.name == 'robot_pose_timeout_s':
+                    self._robot_timeout_s = param.value
+                elif param.name == 'goal_pose_min_change_m':
+                    self._pose_min_change_m = param.value
+                elif param.name in ('occupancy_free_thresh', 'occupancy_occupied_thresh'):
+                    with self._lock:
+                        free, occupied = self._occupancy
+                        if param.name == 'occupancy_free_thresh':
+                            self._occupancy = (param.value, occupied)
+                        else:
+                            self._occupancy = (free, param.value)
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
@@ -410,7 +495,7 @@ class CompleterNode(Node):
                 self._waiters.append(waiter)
                 self._lock.notify_all()
         if not have_map:
-            problem = (f'{self._out("complete")} called before any valid map arrived on '
+            problem = (f'{self.output_topic("complete")} called before any valid map arrived on '
                        f'{", ".join(self._input_topics[:2])}'
                        f'{", ..." if len(self._input_topics) > 2 else ""}; returned an empty grid')
             self._warn('service', problem, problem)
@@ -420,9 +505,59 @@ class CompleterNode(Node):
             response.map = msg
         return response
 
-    def _on_robot_pose(self, msg):
+    def _subscribe_robot_pose(self, type_name):
+        cls, pose_of = POSE_TYPES[type_name]
+        self._robot_type = type_name
+
+        def on_pose(msg):
+            position = pose_of(msg).position
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            with self._lock:
+                self._robot = (msg.header.frame_id, position.x, position.y, stamp)
+
+        self._robot_sub = self.create_subscription(cls, self._robot_topic, on_pose, POSE_QOS)
+
+    def _probe_robot_pose_type(self):
+        """robot_pose_type auto: subscribe with the type the topic's first publisher offers."""
+        types = {info.topic_type for info in self.get_publishers_info_by_topic(self._robot_topic)}
+        known = sorted(POSE_TYPE_NAMES[t] for t in types if t in POSE_TYPE_NAMES)
+        if known:
+            self._robot_probe.cancel()
+            self._subscribe_robot_pose(known[0])
+            self.get_logger().info(f'robot pose: {known[0]} on {self._robot_topic}')
+        elif types:
+            count = self._throttle.ready('robot_pose_type', 30.0)
+            if count is not None:
+                self.get_logger().warning(
+                    f'{self._robot_topic} carries {", ".join(sorted(types))}: not a robot pose type '
+                    f'({", ".join(POSE_TYPES)}); not subscribed')
+
+    def _robot_cell(self, info, frame_id):
+        """-> ((x, y) of the robot in the map's frame or None, why not: '' / stale / off_map / frame)."""
         with self._lock:
-            self._robot = (msg.header.frame_id, msg.pose.position.x, msg.pose.position.y)
+            robot = self._robot
+        if robot is None:
+            return None, 'none'
+        frame, x, y, stamp = robot
+        if self._robot_timeout_s > 0:
+            age = (self.get_clock().now().nanoseconds - stamp) / 1e9
+            if age > self._robot_timeout_s:
+                self._warn('robot_stale', 'robot pose too old',
+                           f'robot pose on {self._robot_topic} is {age:.1f} s old (robot_pose_timeout_s '
+                           f'{self._robot_timeout_s:g}): ranking without it')
+                return None, 'stale'
+        if frame and frame_id and frame != frame_id:
+            self._warn('robot_frame', 'robot pose frame differs from the map frame',
+                       f'robot pose in frame {frame!r}, the map is in {frame_id!r}: '
+                       'ranking without it (no tf lookup)')
+            return None, 'frame'
+        row, col = world_to_cell(info, x, y)
+        if not (-0.5 <= row < info.height - 0.5 and -0.5 <= col < info.width - 0.5):
+            self._warn('robot_off_map', 'robot pose off the map',
+                       f'robot pose ({x:.2f}, {y:.2f}) lies off the map ({info.width} x {info.height} '
+                       f'cells of {info.resolution:g} m): ranking without it')
+            return None, 'off_map'
+        return (x, y), 'used'
 
     # --- worker --------------------------------------------------------------------------------------
     def _work(self):
@@ -459,6 +594,10 @@ class CompleterNode(Node):
             else:
                 result = self.completer.complete_layer_msgs(job.payload, goals)
             msgs = result.messages(OccupancyGrid, self.layer_names)
+            with self._lock:
+                free, occupied = self._occupancy
+            msgs[COMPLETED_OCCUPANCY] = fill_grid(OccupancyGrid(), result.info, labels_to_occupancy(
+                result.labels, result.observed, result.floor_percent, free, occupied))
             for topic, msg in msgs.items():
                 self._outputs[topic].publish(msg)
         except (MapFormatError, GoalError) as e:
@@ -488,19 +627,8 @@ class CompleterNode(Node):
         """The goal pose, the ranked frontiers and the images of one completion (what is switched on);
         their cost goes into the result's timings (goal_pose_ms, images_ms)."""
         t0 = time.perf_counter()
-        if 'goal_pose' in self._guidance and result.goals:
-            with self._lock:
-                robot, weights = self._robot, self._weights
-            if robot is not None and robot[0] and header.frame_id and robot[0] != header.frame_id:
-                self._warn('robot_frame', 'robot pose frame differs from the map frame',
-                           f'robot pose in frame {robot[0]!r}, the map is in {header.frame_id!r}: '
-                           'ranking without it (no tf lookup)')
-                robot = None
-            plan = plan_for_result(result, robot[1:] if robot else None, weights)
-            poses = PoseArray(header=header, poses=[self._pose(result.info, c) for c in plan.candidates])
-            self._guidance['frontiers'].publish(poses)
-            if plan.pose is not None:
-                self._guidance['goal_pose'].publish(PoseStamped(header=header, pose=self._pose(result.info, plan.pose)))
+        if 'goal_pose' in self._guidance:
+            self._publish_goal(result, header)
             result.timings['goal_pose_ms'] = (time.perf_counter() - t0) * 1e3
         t0 = time.perf_counter()
         for name, grid, colour in ((COMPLETED_MAP, result.labels, labels_to_rgb),
@@ -512,6 +640,41 @@ class CompleterNode(Node):
                     step=3 * rgb.shape[1], data=array.array('B', rgb.tobytes())))
         if 'completed_map/image' in self._guidance or 'goal_likelihood/image' in self._guidance:
             result.timings['images_ms'] = (time.perf_counter() - t0) * 1e3
+
+    def _publish_goal(self, result, header):
+        """frontiers with each completion that has a goal; goal_pose only when it moved more than
+        goal_pose_min_change_m or the goal or the state changed (a navigator given every pose would
+        restart at the map rate); goal_status (JSON) with each completion."""
+        with self._lock:
+            weights, min_change = self._weights, self._pose_min_change_m
+        status = {'state': 'none', 'goal': format_goal(result.goals, self.layer_names)}
+        if result.goals:
+            robot, use = self._robot_cell(result.info, header.frame_id)
+            plan = plan_for_result(result, robot, weights)
+            poses = PoseArray(header=header, poses=[self._pose(result.info, c) for c in plan.candidates])
+            self._guidance['frontiers'].publish(poses)
+            status['robot_pose'] = use
+            if plan.pose is not None:
+                pose = self._pose(result.info, plan.pose)
+                x, y = pose.position.x, pose.position.y
+                state = 'seen' if plan.goal_seen else 'exploring'
+                status.update(state=state, x=round(x, 3), y=round(y, 3), score=round(plan.pose.score, 3),
+                              gain=round(plan.pose.gain, 3),
+                              distance_m=round(plan.pose.distance_m, 3) if math.isfinite(plan.pose.distance_m)
+                              else None)
+                sent = self._sent_goal
+                send = (sent is None or sent[:2] != (result.goals, state)
+                        or math.hypot(x - sent[2], y - sent[3]) > min_change)
+                if send:
+                    self._guidance['goal_pose'].publish(PoseStamped(header=header, pose=pose))
+                    self._sent_goal = (result.goals, state, x, y)
+                status['goal_pose_sent'] = send
+        if status['state'] == 'none':
+            self._sent_goal = None  # whatever comes next is sent
+        status['stamp'] = [header.stamp.sec, header.stamp.nanosec]
+        self._guidance[GOAL_STATUS].publish(String(data=json.dumps(status)))
+        with self._lock:
+            self._goal_state = status['state']
 
     @staticmethod
     def _pose(info, candidate) -> Pose:
@@ -553,6 +716,9 @@ class CompleterNode(Node):
                       'backend': self.completer.model.backend,
                       'decoder': self._decoder_name(),
                       'goal': format_goal(self._goals, self.layer_names),
+                      'goal_state': self._goal_state,
+                      'robot_pose_type': self._robot_type or 'none yet',
+                      'robot_pose_received': str(self._robot is not None).lower(),
                       'input_format': self.input_format}
         return values
 
@@ -573,6 +739,7 @@ class CompleterNode(Node):
             pass
 
     def destroy_node(self):
+        logging.getLogger(PACKAGE_LOGGER).removeHandler(self._log_handler)
         with self._lock:
             self._stop = True
             self._lock.notify_all()
