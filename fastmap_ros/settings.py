@@ -102,7 +102,7 @@ SETTINGS = (
             'offers).', choices=ROBOT_POSE_TYPES, node_only=True),
     Setting('robot_pose_timeout_s', 5.0,
             'A robot pose whose header stamp is older than this (node clock, so use_sim_time applies) is '
-            'not used; 0 = never stale.', lo=0.0, hi=3600.0, runtime=True, node_only=True),
+            'not used (an unstamped one: older than this since it arrived); 0 = never stale.', lo=0.0, hi=3600.0, runtime=True, node_only=True),
     Setting('goal_pose_min_change_m', 0.5,
             'goal_pose is published again only when it moves more than this, or the goal or the goal '
             'status (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate.',

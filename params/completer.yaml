@@ -57,7 +57,8 @@
     # offers). One of: auto, PoseStamped, PoseWithCovarianceStamped, Odometry.
     robot_pose_type: "auto"
     # A robot pose whose header stamp is older than this (node clock, so use_sim_time applies) is not
-    # used; 0 = never stale. Range 0.0..3600.0. Settable at runtime.
+    # used (an unstamped one: older than this since it arrived); 0 = never stale. Range 0.0..3600.0.
+    # Settable at runtime.
     robot_pose_timeout_s: 5.0
     # goal_pose is published again only when it moves more than this, or the goal or the goal status
     # (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate. Range

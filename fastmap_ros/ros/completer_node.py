@@ -512,6 +512,8 @@ class CompleterNode(Node):
         def on_pose(msg):
             position = pose_of(msg).position
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            if stamp == 0:  # unstamped: its age counts from its arrival
+                stamp = self.get_clock().now().nanoseconds
             with self._lock:
                 self._robot = (msg.header.frame_id, position.x, position.y, stamp)
 
@@ -718,7 +720,8 @@ class CompleterNode(Node):
                       'goal': format_goal(self._goals, self.layer_names),
                       'goal_state': self._goal_state,
                       'robot_pose_type': self._robot_type or 'none yet',
-                      'robot_pose_received': str(self._robot is not None).lower(),
+                      'robot_pose': (f'{self._robot[1]:.2f}, {self._robot[2]:.2f} in {self._robot[0]!r}'
+                                     if self._robot else 'none'),
                       'input_format': self.input_format}
         return values
 
@@ -726,6 +729,10 @@ class CompleterNode(Node):
         if not self.context.ok():
             return
         values = self.diagnostics_values()
+        with self._lock:
+            robot = self._robot
+        if robot is not None:
+            values['robot_pose_age_s'] = f'{(self.get_clock().now().nanoseconds - robot[3]) / 1e9:.1f}'
         with self._lock:
             level, message = self._level, self._message
         status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_name()}',

@@ -1,0 +1,259 @@
+"""The installed `completer` in a robot's ROS 2 stack, as a child process: namespaces and the /**
+params file (two robots on one domain), the poses localizers publish and their staleness,
+completed_occupancy for RViz and nav2, goal_pose hysteresis with goal_status, and the package's
+Python log lines on /rosout."""
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import Log
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
+
+from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
+from msg_adapters import grid_info, grid_values, labels_to_occupancy
+from node_process import (child_env, Client, fresh_domain, Inbox, Process, stamp_of,
+                          start_completer, TIMEOUT)
+from test_node_process import check_completion, diag_values, label_grid, status_of
+
+ROOT_PARAMS = Path(__file__).resolve().parent.parent / 'params' / 'completer.yaml'
+
+OCCUPANCY = 'completed_occupancy'
+POSE_TYPES = {'PoseStamped': PoseStamped, 'PoseWithCovarianceStamped': PoseWithCovarianceStamped,
+              'Odometry': Odometry}
+
+
+@pytest.fixture(scope='module')
+def maps():
+    _, labels, masks = explore_sequence(21, 224, 224)
+    return [partial_labels(labels, m) for m in masks]
+
+
+def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps):
+    """-r __ns:=/r1 and /r2: each node's topics and service move into its namespace, each completes
+    its own maps, nothing is published under /fastmap, and the /** params file applies to both."""
+    params = yaml.safe_load(ROOT_PARAMS.read_text())
+    assert list(params) == ['/**']
+    params['/**']['ros__parameters'].update(threads=1, backend='torch', likelihood_smoothing=1.5)
+    path = tmp_path / 'robots.yaml'
+    path.write_text(yaml.safe_dump(params))
+    domain = fresh_domain()
+    procs = {ns: Process('completer', ['--ros-args', '-r', f'__ns:=/{ns}', '--params-file', str(path)],
+                         tmp_path / ns, domain) for ns in ('r1', 'r2')}
+    clients = {}
+    try:
+        for ns, proc in procs.items():
+            line = proc.wait_line('model ')
+            assert f'[{ns}.completer]' in line and 'threads=1' in line and 'backend=torch' in line, line
+            assert f'input labels on /{ns}/fastmap/semantic_map' in line and f'service /{ns}/fastmap/complete' in line
+        clients = {ns: Client(domain, prefix=f'/{ns}/fastmap', input_topic=f'/{ns}/fastmap/semantic_map',
+                              goal_topic=f'/{ns}/fastmap/goal', outputs=('completed_map', OCCUPANCY))
+                   for ns in procs}
+        sent = {'r1': label_grid(maps[2], (31, 0)), 'r2': label_grid(maps[-1][:150, :200], (32, 0))}
+        outs = {ns: clients[ns].publish_map(sent[ns], outputs=('completed_map', OCCUPANCY)) for ns in procs}
+        for ns, out in outs.items():
+            check_completion(out['completed_map'], sent[ns])
+            assert grid_info(out[OCCUPANCY]) == grid_info(sent[ns])
+            # only its own map came back on its topics
+            assert {stamp_of(m) for m in clients[ns].inbox['completed_map'].msgs} == {stamp_of(sent[ns])}
+        for ns, client in clients.items():
+            assert stamp_of(client.call().map) == stamp_of(sent[ns])
+            assert client.set_parameters(f'{ns}/completer', window_overlap=0.5)[0].successful
+        user = clients['r1'].node
+        assert user.count_publishers('/fastmap/completed_map') == 0
+        assert user.count_publishers('/r1/fastmap/completed_map') == 1
+        assert user.count_publishers('/r2/fastmap/completed_map') == 1
+        assert user.count_subscribers('/fastmap/semantic_map') == 0
+        assert user.count_publishers('/diagnostics') >= 2  # stays absolute, as nav2's diagnostics
+    finally:
+        for client in clients.values():
+            client.close()
+        codes = {ns: proc.stop() for ns, proc in procs.items()}
+    for ns, proc in procs.items():
+        assert codes[ns] == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def wait_diag(client, pred):
+    return diag_values(status_of(client.diag.wait(lambda a: status_of(a) is not None
+                                                  and pred(diag_values(status_of(a))))))
+
+
+def pose_msg(node, kind, x, y, age_s=0.0, frame='map'):
+    msg = POSE_TYPES[kind]()
+    msg.header.frame_id = frame
+    msg.header.stamp = (node.get_clock().now() - rclpy_duration(age_s)).to_msg()
+    pose = msg.pose if kind == 'PoseStamped' else msg.pose.pose
+    pose.position.x, pose.position.y = x, y
+    pose.orientation.w = 1.0
+    return msg
+
+
+def rclpy_duration(seconds):
+    from rclpy.duration import Duration
+    return Duration(seconds=seconds)
+
+
+class Goals:
+    """Inboxes of goal_pose and goal_status, and a robot pose publisher of one type."""
+
+    def __init__(self, client, kind='PoseStamped', topic='/fastmap/robot_pose'):
+        self.client, self.kind = client, kind
+        self.goal_pose = Inbox(client.node, '/fastmap/goal_pose', PoseStamped)
+        self.status = Inbox(client.node, '/fastmap/goal_status', String)
+        self.robot = client.node.create_publisher(POSE_TYPES[kind], topic, QoSProfile(depth=5))
+
+    def status_for(self, stamp, start=0) -> dict:
+        msg = self.status.wait(lambda m: json.loads(m.data)['stamp'] == list(stamp), start)
+        return json.loads(msg.data)
+
+    def send_robot(self, x, y, age_s=0.0, frame='map'):
+        """Publish a robot pose and wait until the node's diagnostics show it."""
+        self.client.wait_connected(self.robot)
+        self.robot.publish(pose_msg(self.client.node, self.kind, x, y, age_s, frame))
+        wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}')
+                  and v['robot_pose_type'] == self.kind)
+
+
+@pytest.mark.parametrize('kind, param', [('PoseWithCovarianceStamped', 'robot_pose_type:=auto'),
+                                         ('Odometry', 'robot_pose_type:=Odometry'),
+                                         ('PoseStamped', 'robot_pose_type:=PoseStamped')])
+def test_robot_pose_types_timeout_and_off_map(tmp_path, maps, kind, param):
+    """AMCL's PoseWithCovarianceStamped (found by auto), Odometry and PoseStamped rank the goal pose
+    from the robot; a pose older than robot_pose_timeout_s, or off the map, is not used and warned
+    about."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', param)
+    client = Client(proc.domain, diagnostics=True)
+    goals = Goals(client, kind)
+    try:
+        if kind == 'PoseWithCovarianceStamped':
+            proc.wait_line(f'robot pose: {kind} on /fastmap/robot_pose')
+        goals.send_robot(5.0, 5.0)
+        msg = label_grid(maps[2], (41, 0))
+        client.publish_map(msg)
+        status = goals.status_for((41, 0))
+        assert status['robot_pose'] == 'used' and status['state'] == 'exploring', status
+        assert status['distance_m'] is not None  # a path length from the robot
+        goals.send_robot(5.5, 5.0, age_s=60.0)
+        client.publish_map(label_grid(maps[2], (42, 0)))
+        assert goals.status_for((42, 0))['robot_pose'] == 'stale'
+        assert 'old (robot_pose_timeout_s 5)' in proc.wait_line('s old (robot_pose_timeout_s')
+        goals.send_robot(1000.0, 5.0)
+        client.publish_map(label_grid(maps[2], (43, 0)))
+        assert goals.status_for((43, 0))['robot_pose'] == 'off_map'
+        proc.wait_line('lies off the map')
+        # robot_pose_timeout_s is a runtime parameter: 0 = never stale
+        assert client.set_parameters('completer', robot_pose_timeout_s=0.0)[0].successful
+        goals.send_robot(5.0, 5.0, age_s=60.0)
+        client.publish_map(label_grid(maps[2], (44, 0)))
+        assert goals.status_for((44, 0))['robot_pose'] == 'used'
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_goal_pose_hysteresis_and_goal_status(tmp_path, maps):
+    """goal_pose is published again only when it moves more than goal_pose_min_change_m, the goal
+    changes or the state changes; goal_status says seen / exploring / none with each completion."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed')
+    client = Client(proc.domain)
+    goals = Goals(client)
+    try:
+        client.publish_map(label_grid(maps[2], (51, 0)))
+        first = goals.status_for((51, 0))
+        assert first['state'] == 'exploring' and first['goal'] == 'bed' and first['goal_pose_sent'], first
+        assert isinstance(first['score'], float)
+        pose = goals.goal_pose.wait(lambda m: stamp_of(m) == (51, 0))
+        assert (round(pose.pose.position.x, 3), round(pose.pose.position.y, 3)) == (first['x'], first['y'])
+        # the same map again: the same pose, not sent again
+        client.publish_map(label_grid(maps[2], (52, 0)))
+        again = goals.status_for((52, 0))
+        assert (again['state'], again['x'], again['y'], again['goal_pose_sent']) == \
+            ('exploring', first['x'], first['y'], False)
+        # a seen goal: the state changes, the pose is sent
+        client.set_goal('chair')
+        seen = goals.status_for((52, 0))
+        assert seen['state'] == 'seen' and seen['goal'] == 'chair' and seen['goal_pose_sent'], seen
+        goals.goal_pose.wait(lambda m: stamp_of(m) == (52, 0))
+        # back to bed: a goal change sends the pose, although it is where it was before
+        mark = goals.status.mark()
+        client.set_goal('bed')
+        back = goals.status_for((52, 0), mark)
+        assert back['goal_pose_sent'] and back['goal'] == 'bed'
+        # no goal: state none, nothing sent
+        mark = goals.status.mark()
+        client.set_goal('')
+        assert goals.status_for((52, 0), mark)['state'] == 'none'
+        sent_stamps = [stamp_of(m) for m in goals.goal_pose.msgs]
+        assert sent_stamps == [(51, 0), (52, 0), (52, 0)], sent_stamps  # (52, 0) for chair and for bed
+        assert client.set_parameters('completer', goal_pose_min_change_m=-1.0)[0].successful is False
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_completed_occupancy_for_rviz_and_nav2(tmp_path, maps, model):
+    """completed_occupancy: 0 free, 100 occupied, -1 unknown, the input's header and geometry, equal to
+    msg_adapters.labels_to_occupancy of the same completion; thresholds are runtime parameters."""
+    from fastmap_ros.completion.completer import MapCompleter
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1')
+    client = Client(proc.domain, outputs=('completed_map', OCCUPANCY))
+    try:
+        msg = label_grid(maps[3], (61, 0), resolution=0.05)
+        out = client.publish_map(msg, outputs=('completed_map', OCCUPANCY))
+        occ = grid_values(out[OCCUPANCY])
+        assert out[OCCUPANCY].header == msg.header and grid_info(out[OCCUPANCY]) == grid_info(msg)
+        assert set(np.unique(occ)) <= {-1, 0, 100} and {0, 100} <= set(np.unique(occ))
+        given, completed = maps[3], grid_values(out['completed_map'])
+        np.testing.assert_array_equal(occ[given == 1], 0)  # observed floor: free
+        assert (occ[(given == 0) | (given > 1)] == 100).all()  # walls, clutter, objects: occupied
+        assert (occ[(given == -1) & (completed > 1)] == 100).all()  # completed objects
+        want = MapCompleter(model).complete_label_msg(msg, ())
+        np.testing.assert_array_equal(occ, labels_to_occupancy(want.labels, want.observed, want.floor_percent))
+        # thresholds at 0 and 1: every completed cell that is no object is unknown
+        assert all(r.successful for r in client.set_parameters(
+            'completer', occupancy_free_thresh=0.0, occupancy_occupied_thresh=1.0))
+        marks = client.marks(('completed_map', OCCUPANCY))
+        client.call()
+        wide = grid_values(client.outputs_for((61, 0), marks)[OCCUPANCY])
+        unknown = (given == -1) & (completed <= 1)
+        assert unknown.any() and (wide[unknown] == -1).all() and (wide[given != -1] == occ[given != -1]).all()
+        bad = client.set_parameters('completer', occupancy_free_thresh=0.9)[0]
+        assert not bad.successful and 'must not exceed' in bad.reason
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_package_log_lines_reach_rosout(tmp_path):
+    """A backend warning of the package's Python logging (a background ONNX preparation that
+    fails) reaches /rosout through the node logger, with the node's name and WARN level."""
+    fake = tmp_path / 'fake'
+    (fake / 'onnxruntime').mkdir(parents=True)
+    (fake / 'onnxruntime' / '__init__.py').write_text('raise ImportError("no onnxruntime in this test")\n')
+    from fastmap_ros.model.checkpoint import DEFAULT_MODEL
+    shutil.copy(DEFAULT_MODEL, tmp_path / 'model.safetensors')  # its own cache folder: nothing prepared
+    domain = fresh_domain()
+    client = Client(domain)
+    rosout = Inbox(client.node, '/rosout', Log, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    env = dict(child_env(tmp_path, domain), PYTHONPATH=str(fake), HOME=str(tmp_path))
+    proc = Process('completer', ['--ros-args', '-p', 'backend:=onnx', '-p', 'threads:=1',
+                                 '-p', f'model_path:={tmp_path / "model.safetensors"}'], tmp_path / 'cwd',
+                   domain, env=env)
+    try:
+        proc.wait_line('preparing onnx in the background')
+        line = proc.wait_line('preparing backend onnx failed')
+        assert 'no onnxruntime in this test' in line
+        log = rosout.wait(lambda m: 'preparing backend onnx failed' in m.msg, timeout=TIMEOUT)
+        assert log.name == 'completer' and log.level == Log.WARN and 'no onnxruntime in this test' in log.msg
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
