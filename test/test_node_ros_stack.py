@@ -12,12 +12,12 @@ import yaml
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import Log
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_info, grid_values, labels_to_occupancy
-from node_process import (child_env, Client, fresh_domain, Inbox, Process, stamp_of,
+from node_process import (Client, fresh_domain, Inbox, Process, stamp_of,
                           start_completer, TIMEOUT)
 from test_node_process import check_completion, diag_values, label_grid, status_of
 
@@ -176,8 +176,9 @@ def test_goal_pose_hysteresis_and_goal_status(tmp_path, maps):
         assert (again['state'], again['x'], again['y'], again['goal_pose_sent']) == \
             ('exploring', first['x'], first['y'], False)
         # a seen goal: the state changes, the pose is sent
+        mark = goals.status.mark()
         client.set_goal('chair')
-        seen = goals.status_for((52, 0))
+        seen = goals.status_for((52, 0), mark)
         assert seen['state'] == 'seen' and seen['goal'] == 'chair' and seen['goal_pose_sent'], seen
         goals.goal_pose.wait(lambda m: stamp_of(m) == (52, 0))
         # back to bed: a goal change sends the pose, although it is where it was before
@@ -224,8 +225,9 @@ def test_completed_occupancy_for_rviz_and_nav2(tmp_path, maps, model):
         wide = grid_values(client.outputs_for((61, 0), marks)[OCCUPANCY])
         unknown = (given == -1) & (completed <= 1)
         assert unknown.any() and (wide[unknown] == -1).all() and (wide[given != -1] == occ[given != -1]).all()
-        bad = client.set_parameters('completer', occupancy_free_thresh=0.9)[0]
-        assert not bad.successful and 'must not exceed' in bad.reason
+        # rclpy sets a request's parameters one by one: the second would cross the first
+        ok, bad = client.set_parameters('completer', occupancy_free_thresh=0.5, occupancy_occupied_thresh=0.4)
+        assert ok.successful and not bad.successful and 'must not exceed' in bad.reason
     finally:
         client.close()
         code = proc.stop()
@@ -233,26 +235,27 @@ def test_completed_occupancy_for_rviz_and_nav2(tmp_path, maps, model):
 
 
 def test_package_log_lines_reach_rosout(tmp_path):
-    """A backend warning of the package's Python logging (a background ONNX preparation that
-    fails) reaches /rosout through the node logger, with the node's name and WARN level."""
-    fake = tmp_path / 'fake'
-    (fake / 'onnxruntime').mkdir(parents=True)
-    (fake / 'onnxruntime' / '__init__.py').write_text('raise ImportError("no onnxruntime in this test")\n')
+    """A warning of the package's Python logging (runtime/backends.py: a cached ONNX graph that
+    does not load) reaches /rosout through the node logger, with the node's name and WARN level."""
     from fastmap_ros.model.checkpoint import DEFAULT_MODEL
-    shutil.copy(DEFAULT_MODEL, tmp_path / 'model.safetensors')  # its own cache folder: nothing prepared
+    from fastmap_ros.runtime.backends import cache_paths, file_sha256
+    model = tmp_path / 'model.safetensors'
+    shutil.copy(DEFAULT_MODEL, model)  # a folder of its own for its cached exports
+    graph = cache_paths(str(model), file_sha256(str(model)))['onnx']
+    Path(graph).write_bytes(b'not an onnx graph')
     domain = fresh_domain()
     client = Client(domain)
-    rosout = Inbox(client.node, '/rosout', Log, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-    env = dict(child_env(tmp_path, domain), PYTHONPATH=str(fake), HOME=str(tmp_path))
+    latched = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)  # as rcl offers /rosout
+    rosout = Inbox(client.node, '/rosout', Log, latched)
     proc = Process('completer', ['--ros-args', '-p', 'backend:=onnx', '-p', 'threads:=1',
-                                 '-p', f'model_path:={tmp_path / "model.safetensors"}'], tmp_path / 'cwd',
-                   domain, env=env)
+                                 '-p', f'model_path:={model}'], tmp_path / 'cwd', domain)
     try:
-        proc.wait_line('preparing onnx in the background')
-        line = proc.wait_line('preparing backend onnx failed')
-        assert 'no onnxruntime in this test' in line
-        log = rosout.wait(lambda m: 'preparing backend onnx failed' in m.msg, timeout=TIMEOUT)
-        assert log.name == 'completer' and log.level == Log.WARN and 'no onnxruntime in this test' in log.msg
+        line = proc.wait_line('unusable')
+        assert '[WARN]' in line and '[completer]' in line and graph in line, line
+        log = rosout.wait(lambda m: 'unusable' in m.msg, timeout=TIMEOUT)
+        assert log.name == 'completer' and log.level == Log.WARN and graph in log.msg, log
+        proc.wait_line('model ', timeout=600)  # it exports the graph again and starts on it
     finally:
         client.close()
         code = proc.stop()

@@ -160,18 +160,24 @@ class RosLogHandler(logging.Handler):
     """Python logging records (the package's loggers: backends, ONNX Runtime preparation) to a node's
     logger, so they reach /rosout and rqt_console as well as the console."""
 
-    LEVELS = ((logging.CRITICAL, 'fatal'), (logging.ERROR, 'error'), (logging.WARNING, 'warning'),
-              (logging.INFO, 'info'), (logging.NOTSET, 'debug'))
-
     def __init__(self, node_logger):
         super().__init__()
         self.node_logger = node_logger
 
     def emit(self, record):
+        # one call line per severity: rclpy's logger refuses another severity from the same line
         try:
-            text = self.format(record)
-            name = next(name for level, name in self.LEVELS if record.levelno >= level)
-            getattr(self.node_logger, name)(text)
+            text, level, log = self.format(record), record.levelno, self.node_logger
+            if level >= logging.CRITICAL:
+                log.fatal(text)
+            elif level >= logging.ERROR:
+                log.error(text)
+            elif level >= logging.WARNING:
+                log.warning(text)
+            elif level >= logging.INFO:
+                log.info(text)
+            else:
+                log.debug(text)
         except Exception:  # e.g. the context is shut down: /rosout is gone, say it on stderr
             self.handleError(record)
 
