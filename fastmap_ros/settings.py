@@ -102,7 +102,8 @@ SETTINGS = (
             'offers).', choices=ROBOT_POSE_TYPES, node_only=True),
     Setting('robot_pose_timeout_s', 5.0,
             'A robot pose whose header stamp is older than this (node clock, so use_sim_time applies) is '
-            'not used (an unstamped one: older than this since it arrived); 0 = never stale.', lo=0.0, hi=3600.0, runtime=True, node_only=True),
+            'not used (an unstamped one: older than this since it arrived); 0 = never stale.',
+            lo=0.0, hi=3600.0, runtime=True, node_only=True),
     Setting('goal_pose_min_change_m', 0.5,
             'goal_pose is published again only when it moves more than this, or the goal or the goal '
             'status (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate.',
@@ -132,6 +133,11 @@ SETTINGS = (
     Setting('publish_images', True,
             'Publish completed_map/image and goal_likelihood/image (sensor_msgs/Image rgb8, north up) '
             'for RViz and Foxglove.', node_only=True),
+    Setting('managed', False,
+            'true: a lifecycle (managed) node that waits unconfigured for a lifecycle manager such as '
+            "nav2's lifecycle_manager (configure loads the model, activate subscribes, deactivate stops "
+            'publishing, cleanup frees the model); false: it configures and activates itself.',
+            node_only=True),
     Setting('max_partial_sets', 8,
             'Layer sets (input_format layers) waiting for their remaining layers; older ones are '
             'given up.', lo=1, hi=1024),

@@ -89,6 +89,10 @@
     # Publish completed_map/image and goal_likelihood/image (sensor_msgs/Image rgb8, north up) for
     # RViz and Foxglove.
     publish_images: true
+    # true: a lifecycle (managed) node that waits unconfigured for a lifecycle manager such as nav2's
+    # lifecycle_manager (configure loads the model, activate subscribes, deactivate stops publishing,
+    # cleanup frees the model); false: it configures and activates itself.
+    managed: false
     # Layer sets (input_format layers) waiting for their remaining layers; older ones are given up.
     # Range 1..1024.
     max_partial_sets: 8

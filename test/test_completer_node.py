@@ -549,7 +549,7 @@ def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch)
             _, labels, masks = explore_sequence(2, 64, 64)
             outs = BagPlayer(client, node, TIMEOUT).publish_maps(
                 {'/fastmap/semantic_map': label_grid(partial_labels(labels, masks[1]), (5, 0))})
-            assert set(outs) == {'completed_map', 'goal_likelihood'}
+            assert set(outs) == {'completed_map', 'goal_likelihood', 'completed_occupancy'}
             assert threads['ran'] is node._worker
         finally:
             executor.shutdown()

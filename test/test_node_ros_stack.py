@@ -3,6 +3,7 @@ params file (two robots on one domain), the poses localizers publish and their s
 completed_occupancy for RViz and nav2, goal_pose hysteresis with goal_status, and the package's
 Python log lines on /rosout."""
 import json
+import time
 import shutil
 from pathlib import Path
 
@@ -17,7 +18,7 @@ from std_msgs.msg import String
 
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_info, grid_values, labels_to_occupancy
-from node_process import (Client, fresh_domain, Inbox, Process, stamp_of,
+from node_process import (Client, fresh_domain, Inbox, Process, result_of, stamp_of,
                           start_completer, TIMEOUT)
 from test_node_process import check_completion, diag_values, label_grid, status_of
 
@@ -256,6 +257,94 @@ def test_package_log_lines_reach_rosout(tmp_path):
         log = rosout.wait(lambda m: 'unusable' in m.msg, timeout=TIMEOUT)
         assert log.name == 'completer' and log.level == Log.WARN and graph in log.msg, log
         proc.wait_line('model ', timeout=600)  # it exports the graph again and starts on it
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def change_state(client, transition, node='completer'):
+    """What nav2's lifecycle_manager does: lifecycle_msgs/srv/ChangeState; -> success."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+    service = client.node.create_client(ChangeState, f'/{node}/change_state')
+    try:
+        assert service.wait_for_service(timeout_sec=TIMEOUT), 'no change_state service'
+        request = ChangeState.Request(transition=Transition(id=getattr(Transition, f'TRANSITION_{transition}')))
+        return result_of(service.call_async(request), 600).success
+    finally:
+        client.node.destroy_client(service)
+
+
+def lifecycle_state(client, node='completer') -> str:
+    from lifecycle_msgs.srv import GetState
+    service = client.node.create_client(GetState, f'/{node}/get_state')
+    try:
+        assert service.wait_for_service(timeout_sec=TIMEOUT), 'no get_state service'
+        return result_of(service.call_async(GetState.Request())).current_state.label
+    finally:
+        client.node.destroy_client(service)
+
+
+def wait_count(count, topic, want):
+    deadline = time.monotonic() + TIMEOUT
+    while count(topic) != want:
+        assert time.monotonic() < deadline, f'{topic}: {count(topic)} endpoints, want {want}'
+        time.sleep(0.05)
+
+
+def test_managed_node_follows_lifecycle_transitions(tmp_path, maps):
+    """managed:=true: unconfigured until configure (which loads the model and creates the outputs),
+    subscribed only while active, publishing nothing once deactivated, the model freed by cleanup,
+    configurable again, and shut down, all through lifecycle_msgs service calls."""
+    proc = start_completer(tmp_path, 'managed:=true', 'backend:=torch', 'threads:=1',
+                           ready='waiting for a lifecycle manager')
+    client = Client(proc.domain)
+    pubs, subs = client.node.count_publishers, client.node.count_subscribers
+    try:
+        assert lifecycle_state(client) == 'unconfigured' and 'model ' not in proc.output
+        assert pubs('/fastmap/completed_map') == 0 and subs('/fastmap/semantic_map') == 0
+        assert change_state(client, 'CONFIGURE')
+        assert 'model fastmap-default-4L256' in proc.wait_line('model ')
+        assert lifecycle_state(client) == 'inactive'
+        wait_count(pubs, '/fastmap/completed_map', 1)
+        assert subs('/fastmap/semantic_map') == 0
+        assert client.call().map.info.width == 0  # inactive: the service answers an empty grid
+        proc.wait_line('called while the node is inactive')
+        assert change_state(client, 'ACTIVATE') and lifecycle_state(client) == 'active'
+        msg = label_grid(maps[2], (71, 0))
+        check_completion(client.publish_map(msg)['completed_map'], msg)
+        assert change_state(client, 'DEACTIVATE') and lifecycle_state(client) == 'inactive'
+        wait_count(subs, '/fastmap/semantic_map', 0)
+        marks = client.marks()
+        assert client.call().map.info.width == 0
+        assert client.inbox['completed_map'].mark() == marks['completed_map']
+        assert change_state(client, 'CLEANUP') and lifecycle_state(client) == 'unconfigured'
+        proc.wait_line('model freed')
+        wait_count(pubs, '/fastmap/completed_map', 0)
+        # configured and activated again, it completes as before
+        assert change_state(client, 'CONFIGURE') and change_state(client, 'ACTIVATE')
+        msg = label_grid(maps[3], (72, 0))
+        check_completion(client.publish_map(msg)['completed_map'], msg)
+        assert change_state(client, 'ACTIVE_SHUTDOWN') and lifecycle_state(client) == 'finalized'
+        wait_count(pubs, '/fastmap/completed_map', 0)
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_managed_node_that_cannot_configure_stays_unconfigured(tmp_path):
+    """A model file that does not load: configure fails with one line and the node stays
+    unconfigured (a lifecycle manager reports it); the process goes on until it is stopped."""
+    bad = tmp_path / 'bad.safetensors'
+    bad.write_bytes(b'not a model')
+    proc = start_completer(tmp_path, 'managed:=true', f'model_path:={bad}', ready='waiting for a lifecycle manager')
+    client = Client(proc.domain)
+    try:
+        assert not change_state(client, 'CONFIGURE')
+        assert str(bad) in proc.wait_line('cannot configure')
+        assert lifecycle_state(client) == 'unconfigured'
     finally:
         client.close()
         code = proc.stop()

@@ -38,8 +38,8 @@ from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescr
                                 SetParametersResult)
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.logging import get_logger
-from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from sensor_msgs.msg import Image
@@ -190,37 +190,138 @@ def make_executor(context=None) -> SingleThreadedExecutor:
     return SingleThreadedExecutor(context=context)
 
 
-class CompleterNode(Node):
+class CompleterNode(LifecycleNode):
+    """A managed (lifecycle) node, as nav2's are. managed:=false (the default): it configures and
+    activates itself in the constructor. managed:=true: it starts unconfigured and follows a
+    lifecycle manager (nav2's lifecycle_manager, or lifecycle_msgs/srv/ChangeState calls):
+    configure loads the model and creates the publishers and the service, activate subscribes the
+    inputs, deactivate unsubscribes them and stops publishing, cleanup frees the model."""
 
     def __init__(self, node_name: str = 'completer', *, model=None, **kwargs):
         """model: an already loaded fastmap_ros.runtime.inference.FastMap to use instead of model_path
         (tests share one); kwargs go to rclpy.node.Node (parameter_overrides, context, ...)."""
         super().__init__(node_name, **kwargs)
+        self._model_arg = model
+        self._lock = threading.Condition()
+        self.completer = None
+        self._worker = None
+        self._active = False
+        self._entities = []  # (destroy, entity) of the configured node: publishers, service, timers
+        self._inputs = []  # (destroy, entity) of the active node: subscriptions, the pose type probe
+        self._configure_error = None
+        self._configured = False  # configure has finished (runtime parameters apply)
         self._log_handler = RosLogHandler(self.get_logger())
         package_log = logging.getLogger(PACKAGE_LOGGER)
         if package_log.level == logging.NOTSET:
             package_log.setLevel(logging.INFO)  # its info lines (backend decisions) reach /rosout too
         package_log.addHandler(self._log_handler)
         try:
-            p = self._declare_startup_parameters()
-            self._owns_model = model is None
-            self.completer = self._start_worker(lambda: MapCompleter(
-                model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
-                use_context=p['context_decoder'], overlap=p['window_overlap'],
-                smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
-                max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
-                on_backend=self._on_backend))
+            self._managed = self._declare_startup_parameters()['managed']
+            self.add_on_set_parameters_callback(self._on_set_parameters)
+            if self._managed:
+                self.get_logger().info('managed: unconfigured, waiting for a lifecycle manager (configure, '
+                                       f'activate on {self.resolve_service_name("~/change_state")})')
+            elif self.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+                raise self._configure_error or RuntimeError('configure failed')
+            else:
+                self.trigger_activate()
         except BaseException:
             package_log.removeHandler(self._log_handler)
             raise
+
+    # --- lifecycle ----------------------------------------------------------------------------------
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         try:
-            self._set_up(p)
-        except BaseException:
-            package_log.removeHandler(self._log_handler)
-            self._abandon.set()  # the worker thread ends without serving
-            self._go.set()
-            raise
+            self._configure()
+        except Exception as e:  # unmanaged: the constructor raises it; managed: logged, unconfigured
+            self._cleanup()
+            self._configure_error = e
+            if self._managed:
+                self.get_logger().error(f'cannot configure: {type(e).__name__}: {e}')
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._activate()
+        if self._managed:
+            self.get_logger().info('active')
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._deactivate()
+        self.get_logger().info('inactive: inputs unsubscribed, nothing published')
+        self.publish_diagnostics()
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._cleanup()
+        self.get_logger().info('unconfigured: model freed')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _keep(self, destroy, entity, into=None):
+        (self._entities if into is None else into).append((destroy, entity))
+        return entity
+
+    def _configure(self):
+        p = {spec.name: spec.check(self.get_parameter(spec.name).value) for spec in settings.SETTINGS}
+        model = self._model_arg
+        self._owns_model = model is None
+        self.completer = self._start_worker(lambda: MapCompleter(
+            model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
+            use_context=p['context_decoder'], overlap=p['window_overlap'],
+            smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
+            max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], background=True,
+            on_backend=self._on_backend))
+        self._set_up(p)
+        self._configured = True
         self._go.set()
+
+    def _activate(self):
+        p = self._p
+        input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
+                               reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DURABILITIES[p['input_durability']])
+        unsubscribe = self.destroy_subscription
+        if self.input_format == 'labels':
+            self._keep(unsubscribe, self.create_subscription(
+                OccupancyGrid, p['input_topic'], self._on_labels, input_qos), self._inputs)
+        else:
+            for index, topic in enumerate(self._input_topics):
+                self._keep(unsubscribe, self.create_subscription(
+                    OccupancyGrid, topic, lambda msg, i=index: self._on_layer(i, msg), input_qos), self._inputs)
+        self._keep(unsubscribe, self.create_subscription(String, p['goal_topic'], self._on_goal, 10), self._inputs)
+        if p['robot_pose_type'] != 'auto':
+            self._subscribe_robot_pose(p['robot_pose_type'])
+        else:
+            self._robot_probe = self._keep(self.destroy_timer, self.create_timer(
+                0.5, self._probe_robot_pose_type), self._inputs)
+        self._active = True
+
+    def _deactivate(self):
+        self._active = False
+        for destroy, entity in reversed(self._inputs):
+            destroy(entity)
+        self._inputs = []
+        with self._lock:
+            self._pending = None  # a map that waits is not completed
+
+    def _cleanup(self):
+        self._configured = False
+        if self._active:
+            self._deactivate()
+        self._stop_worker()
+        for destroy, entity in reversed(self._entities):
+            destroy(entity)
+        self._entities = []
+        self.completer = None
 
     def _start_worker(self, build):
         """Start the worker thread, build the completer in it (build()) and return it; the worker
@@ -251,18 +352,21 @@ class CompleterNode(Node):
         return built['completer']
 
     def _set_up(self, p):
+        """The configured node: parameters, publishers, the service and the timer (no subscriptions)."""
+        self._p = p
         model = self.completer.model
         model.use_context = p['context_decoder']
-        names = self.declare_parameter(
-            'layer_names', list(model.layer_names),
-            _describe('Layer names, in layer order (default: the model\'s); they name the layer '
-                      'topics and the goal categories.')).value
+        if not self.has_parameter('layer_names'):  # declared once: a node may be configured again
+            self.declare_parameter(
+                'layer_names', list(model.layer_names),
+                _describe('Layer names, in layer order (default: the model\'s); they name the layer '
+                          'topics and the goal categories.'))
+        names = self.get_parameter('layer_names').value
         if len(names) != len(model.layer_names):
             raise ValueError(f'layer_names has {len(names)} names, the model has '
                              f'{len(model.layer_names)} layers')
         self.layer_names = tuple(names)
         self.input_format = p['input_format']
-        self._lock = threading.Condition()
         self._goals = tuple(parse_goal(p['goal'], self.layer_names))
         self._pending = None
         self._last_job = None
@@ -277,14 +381,17 @@ class CompleterNode(Node):
         self._throttle = _Throttle()
         self._goal_state = 'none'
 
+        def pub(*args):
+            return self._keep(self.destroy_publisher, self.create_publisher(*args))
+
         prefix = p['output_prefix'].rstrip('/')
         self._out = lambda name: f'{prefix}/{name}' if prefix else name
-        self._outputs = {COMPLETED_MAP: self.create_publisher(
+        self._outputs = {COMPLETED_MAP: pub(
             OccupancyGrid, self._out(COMPLETED_MAP), OUTPUT_QOS)}
-        self._outputs['goal_likelihood'] = self.create_publisher(
+        self._outputs['goal_likelihood'] = pub(
             OccupancyGrid, self._out('goal_likelihood'), OUTPUT_QOS)
         # a standard occupancy grid of the completion, for RViz's Map display and nav2 costmaps
-        self._outputs[COMPLETED_OCCUPANCY] = self.create_publisher(
+        self._outputs[COMPLETED_OCCUPANCY] = pub(
             OccupancyGrid, self._out(COMPLETED_OCCUPANCY), OUTPUT_QOS)
         self._occupancy = (p['occupancy_free_thresh'], p['occupancy_occupied_thresh'])
         if self._occupancy[0] > self._occupancy[1]:
@@ -293,18 +400,18 @@ class CompleterNode(Node):
         if self.completer.publish_layers:
             for name in self.layer_names:
                 topic = f'{COMPLETED_MAP}/{layer_topic_name(name)}'
-                self._outputs[topic] = self.create_publisher(
+                self._outputs[topic] = pub(
                     OccupancyGrid, self._out(topic), OUTPUT_QOS)
-        self._layers_pub = self.create_publisher(String, self._out('layers'), OUTPUT_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self._layers_pub = pub(String, self._out('layers'), OUTPUT_QOS)
+        self._diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
         self._guidance = {}  # goal_pose, frontiers, the images: topic -> publisher
         if p['publish_goal_pose']:
-            self._guidance['goal_pose'] = self.create_publisher(PoseStamped, self._out('goal_pose'), OUTPUT_QOS)
-            self._guidance['frontiers'] = self.create_publisher(PoseArray, self._out('frontiers'), OUTPUT_QOS)
-            self._guidance[GOAL_STATUS] = self.create_publisher(String, self._out(GOAL_STATUS), OUTPUT_QOS)
+            self._guidance['goal_pose'] = pub(PoseStamped, self._out('goal_pose'), OUTPUT_QOS)
+            self._guidance['frontiers'] = pub(PoseArray, self._out('frontiers'), OUTPUT_QOS)
+            self._guidance[GOAL_STATUS] = pub(String, self._out(GOAL_STATUS), OUTPUT_QOS)
         if p['publish_images']:
             for name in (COMPLETED_MAP, 'goal_likelihood'):
-                self._guidance[f'{name}/image'] = self.create_publisher(Image, self._out(f'{name}/image'), OUTPUT_QOS)
+                self._guidance[f'{name}/image'] = pub(Image, self._out(f'{name}/image'), OUTPUT_QOS)
         self._weights = ScoreWeights().with_settings(p)
         self._robot = None  # (frame_id, x, y, stamp in ns) of the latest robot pose
         self._robot_timeout_s = p['robot_pose_timeout_s']
@@ -313,34 +420,19 @@ class CompleterNode(Node):
         self._robot_topic = self.resolve_topic_name(p['robot_pose_topic'])
         self._robot_type = None  # the robot_pose_type subscribed (auto: once a publisher shows its type)
         self._robot_sub = None
-        if p['robot_pose_type'] != 'auto':
-            self._subscribe_robot_pose(p['robot_pose_type'])
-        else:
-            self._robot_probe = self.create_timer(0.5, self._probe_robot_pose_type)
-
-        input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
-                               reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DURABILITIES[p['input_durability']])
-        if self.input_format == 'labels':
-            self._input_topics = [p['input_topic']]
-            self.create_subscription(OccupancyGrid, p['input_topic'], self._on_labels, input_qos)
-        else:
-            self._input_topics = layer_topics(p['input_topic'], self.layer_names)
-            for index, topic in enumerate(self._input_topics):
-                self.create_subscription(OccupancyGrid, topic,
-                                         lambda msg, i=index: self._on_layer(i, msg), input_qos)
+        self._input_topics = ([p['input_topic']] if self.input_format == 'labels'
+                              else layer_topics(p['input_topic'], self.layer_names))
         self._goal_topic = p['goal_topic']
-        self.create_subscription(String, p['goal_topic'], self._on_goal, 10)
         # a group of their own (see the module's docstring): calls wait for the worker while maps,
         # goals and the timer go on in the default group; several calls may wait at once
         service_group = ReentrantCallbackGroup()
-        self.create_service(GetMap, self._out('complete'), self._on_complete,
-                            callback_group=service_group)
+        self._keep(self.destroy_service, self.create_service(GetMap, self._out('complete'), self._on_complete,
+                                                             callback_group=service_group))
         # the worker triggers this after answering service calls: it wakes the executor, which
         # then resumes the waiting _on_complete coroutines
-        self._wake = self.create_guard_condition(lambda: None, callback_group=service_group)
-        self.create_timer(1.0, self.publish_diagnostics)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._wake = self._keep(self.destroy_guard_condition,
+                                self.create_guard_condition(lambda: None, callback_group=service_group))
+        self._keep(self.destroy_timer, self.create_timer(1.0, self.publish_diagnostics))
 
         self._layers_pub.publish(String(data=json.dumps(layers_description(self.layer_names))))
         full = self.output_topic  # the log names topics as resolved in the node's namespace
@@ -395,6 +487,9 @@ class CompleterNode(Node):
             for param in params:  # every value checked before any is applied (ranges, choices, goals)
                 if param.name in settings.BY_NAME:
                     settings.BY_NAME[param.name].check(param.value)
+            if not self._configured:  # configure reads the values (and checks goals)
+                return SetParametersResult(successful=True)
+            for param in params:
                 if param.name == 'goal':
                     parse_goal(param.value, self.layer_names)
             given = {param.name: param.value for param in params}
@@ -494,6 +589,10 @@ class CompleterNode(Node):
         self.publish_diagnostics()
 
     async def _on_complete(self, request, response):
+        if not self._active:
+            problem = f'{self.output_topic("complete")} called while the node is inactive; returned an empty grid'
+            self._warn('service_inactive', problem, problem)
+            return response
         with self._lock:
             have_map = self._pending is not None or self._last_job is not None
             if have_map:
@@ -523,14 +622,15 @@ class CompleterNode(Node):
             with self._lock:
                 self._robot = (msg.header.frame_id, position.x, position.y, stamp)
 
-        self._robot_sub = self.create_subscription(cls, self._robot_topic, on_pose, POSE_QOS)
+        self._robot_sub = self._keep(self.destroy_subscription, self.create_subscription(
+            cls, self._robot_topic, on_pose, POSE_QOS), self._inputs)
 
     def _probe_robot_pose_type(self):
         """robot_pose_type auto: subscribe with the type the topic's first publisher offers."""
         types = {info.topic_type for info in self.get_publishers_info_by_topic(self._robot_topic)}
         known = sorted(POSE_TYPE_NAMES[t] for t in types if t in POSE_TYPE_NAMES)
         if known:
-            self._robot_probe.cancel()
+            self._robot_probe.cancel()  # destroyed with the other inputs on deactivate
             self._subscribe_robot_pose(known[0])
             self.get_logger().info(f'robot pose: {known[0]} on {self._robot_topic}')
         elif types:
@@ -606,6 +706,8 @@ class CompleterNode(Node):
                 free, occupied = self._occupancy
             msgs[COMPLETED_OCCUPANCY] = fill_grid(OccupancyGrid(), result.info, labels_to_occupancy(
                 result.labels, result.observed, result.floor_percent, free, occupied))
+            if not self._active:  # deactivated meanwhile: an inactive node publishes nothing
+                return None
             for topic, msg in msgs.items():
                 self._outputs[topic].publish(msg)
         except (MapFormatError, GoalError) as e:
@@ -728,7 +830,8 @@ class CompleterNode(Node):
                       'robot_pose_type': self._robot_type or 'none yet',
                       'robot_pose': (f'{self._robot[1]:.2f}, {self._robot[2]:.2f} in {self._robot[0]!r}'
                                      if self._robot else 'none'),
-                      'input_format': self.input_format}
+                      'input_format': self.input_format,
+                      'lifecycle': 'active' if self._active else 'inactive'}
         return values
 
     def publish_diagnostics(self):
@@ -753,10 +856,24 @@ class CompleterNode(Node):
 
     def destroy_node(self):
         logging.getLogger(PACKAGE_LOGGER).removeHandler(self._log_handler)
+        self._active = False
+        self._stop_worker()
+        result = super().destroy_node()
+        # the lifecycle state machine holds the rcl node: without this the node (and its Fast DDS
+        # segments in /dev/shm) outlive destroy_node when the process ends with os._exit
+        self._state_machine.destroy_when_not_in_use()
+        return result
+
+    def _stop_worker(self):
+        """End the worker thread (a completion that runs is given STOP_WAIT_S, its result discarded)."""
+        if self._worker is None:
+            return
         with self._lock:
             self._stop = True
             self._lock.notify_all()
-        if self._owns_model:
+        self._abandon.set()  # a worker that has not served yet ends without serving
+        self._go.set()
+        if self._owns_model and self.completer is not None:
             self.completer.model.cancel_preparation()
         if self._worker.is_alive() and threading.current_thread() is not self._worker:
             # a long completion (a large map) is not waited for: its result would be discarded
@@ -767,12 +884,11 @@ class CompleterNode(Node):
                 logger = (self.get_logger() if self.context.ok()
                           else get_logger(f'{self.get_name()}.stop'))
                 logger.info('stopping during a completion; its result is discarded')
-        return super().destroy_node()
 
     @property
     def completing(self) -> bool:
         """The worker thread is still running (after destroy_node: inside an abandoned completion)."""
-        return self._worker.is_alive()
+        return self._worker is not None and self._worker.is_alive()
 
 
 def main(args=None):
