@@ -100,12 +100,11 @@ def child_env(tmp_path: Path, domain: str) -> dict:
 class Process:
     """An installed executable as a child process, its output collected line by line."""
 
-    def __init__(self, name: str, args, tmp_path: Path, domain: str = None, env: dict = None):
-        """env: the child's environment instead of child_env(tmp_path, domain)."""
+    def __init__(self, name: str, args, tmp_path: Path, domain: str = None):
         self.domain = domain or fresh_domain()
         cwd = decoy_dir(tmp_path)
         self.proc = subprocess.Popen([str(executable(name)), *args], cwd=cwd,
-                                     env=env or child_env(tmp_path, self.domain), stdout=subprocess.PIPE,
+                                     env=child_env(tmp_path, self.domain), stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
         self.lines = []
         self._cond = threading.Condition()

@@ -17,10 +17,11 @@ PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'torch': 'pyt
                'safetensors': 'python3-safetensors-pip', 'onnxruntime': 'python3-onnxruntime-pip',
                'onnx': 'python3-onnx-pip', 'onnxscript': 'python3-onnxscript-pip',
                'rosbags': 'python3-rosbags-pip', 'pytest': 'python3-pytest',
-               'hypothesis': 'python3-hypothesis', 'flake8': 'python3-flake8'}
+               'pytest_timeout': 'python3-pytest-timeout', 'hypothesis': 'python3-hypothesis',
+               'flake8': 'python3-flake8'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'nav_msgs', 'diagnostic_msgs', 'geometry_msgs', 'sensor_msgs',
                 'builtin_interfaces', 'rcl_interfaces', 'lifecycle_msgs', 'ament_index_python'}
-PIP_NAMES = {'PyYAML': 'yaml', 'pillow': 'PIL'}  # requirements.txt name -> module, where they differ
+PIP_NAMES = {'PyYAML': 'yaml', 'pillow': 'PIL', 'pytest-timeout': 'pytest_timeout'}  # pip name -> module
 NOT_DEPENDENCIES = {'rmw_fastrtps_cpp'}  # the RMW implementation: the robot's choice, not a package's
 APACHE_2_0_SHA256 = 'cfc7749b96f63bd31c3c42b5c471bf756814053e847c10f3eb003417bc523d30'  # apache.org's text
 
@@ -89,6 +90,7 @@ def test_every_pinned_requirement_is_declared():
 
 
 def test_keys_are_rosdep_keys():
+    """Every declared key is one this test maps a module to (a typo would not install anything)."""
     for key in depends('exec_depend') | depends('test_depend'):
         assert key in ROS_PACKAGES or key in PYTHON_KEYS.values(), f'{key}: not a key this test knows'
 
