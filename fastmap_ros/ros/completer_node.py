@@ -312,6 +312,7 @@ class CompleterNode(LifecycleNode):
         self._inputs = []
         with self._lock:
             self._pending = None  # a map that waits is not completed
+            self._level, self._message = DiagnosticStatus.OK, 'inactive'
 
     def _cleanup(self):
         self._configured = False
