@@ -14,6 +14,7 @@ import numpy as np
 from msg_adapters import (DataLengthError, fill_grid, GeometryError, grid_info, grid_values,
                           labels_to_layers, LayerMismatchError, layers_to_labels, probs_to_percent,
                           stack_layer_grids)
+from msg_adapters.labels import FLOOR_LAYER
 
 from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
@@ -61,6 +62,7 @@ class CompletionResult:
     observed: object = None  # bool (H, W): the input's observed cells
     timings: dict = field(default_factory=dict)  # adapters_ms (all but the model), model_ms, post_ms, total_ms
     goal_probability: object = None  # float32 (H, W) 0..1: goal_percent before rounding (None without a goal)
+    floor_percent: object = None  # int8 (H, W) 0..100: the completion's floor probability (completed_occupancy)
 
     def grids(self, layer_names) -> dict:
         """Output grids keyed by topic name relative to the output prefix."""
@@ -279,4 +281,5 @@ class MapCompleter:
         timings = {'adapters_ms': total - model_ms, 'model_ms': model_ms,
                    'post_ms': post_ms, 'total_ms': total}
         return CompletionResult(labels, goal_percent, layer_percent, info, goals, observed, timings,
-                                goal_probability=likelihood if goals else None)
+                                goal_probability=likelihood if goals else None,
+                                floor_percent=probs_to_percent(probs[FLOOR_LAYER]))
