@@ -37,14 +37,14 @@ MIN_GOAL_CELLS = 10
 
 @dataclass
 class PriorTrainConfig:
-    steps: int = 3000
+    steps: int = 600
     batch: int = 10
     crop: int = 112  # prior cells a side (22.4 m)
-    lr: float = 2e-3
+    lr: float = 1e-3
     weight_decay: float = 1e-4
     low_coverage_weight: float = 2.0  # states below LOW_COVERAGE drawn this much more often
     outside_weight: float = 0.1  # loss weight of unseen cells outside the home
-    val_every: int = 250
+    val_every: int = 50
     val_states: int = 240  # val states per dataset (evenly spaced), for the curve
     seed: int = 0
 
