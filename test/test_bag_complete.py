@@ -96,6 +96,29 @@ def outputs(msgs):
             or topic == '/fastmap/goal_likelihood'}
 
 
+def assert_grids_close(a, b, labels):
+    """Two OccupancyGrids of one completion equal in header and geometry, and in values to float
+    rounding: batches of other sizes (the windows of several maps in one model call, or one window
+    per call) run other float32 kernels, so a label may flip where a probability sits on a threshold
+    and a percent may round the other way."""
+    assert grid_info(a) == grid_info(b)
+    va, vb = grid_values(a).astype(int), grid_values(b).astype(int)
+    if labels:
+        assert ((va == -1) == (vb == -1)).all() and np.mean(va != vb) < 1e-3
+    else:
+        assert np.abs(va - vb).max() <= 1
+
+
+def assert_same_outputs(got, want):
+    """{(topic, log time): raw grid} of two runs: the same messages, equal to float rounding."""
+    assert got.keys() == want.keys()
+    for key, raw in want.items():
+        if got[key] != raw:
+            a, b = deserialize(got[key], GRID_TYPE), deserialize(raw, GRID_TYPE)
+            assert a.info.map_load_time == b.info.map_load_time
+            assert_grids_close(a, b, labels=key[0] == '/fastmap/completed_map')
+
+
 def explore_goal(t):
     """Goals of the explore_* bags (make_bags.GOALS): chair from 0.5 s, Potted Plant from 3.5 s."""
     return (3,) if t >= T0 + 35 * 10**8 else (1,) if t >= T0 + 5 * 10**8 else ()
@@ -144,7 +167,8 @@ def test_labels_mcap_equal_map_completer_and_follow_goal(tiny_path, completer, c
     msgs, conns = read(tmp_path / 'out.mcap')
     got = outputs(msgs)
     want = expected(completer, read(src)[0], explore_goal)
-    assert len(got) == 12 and got == want
+    assert len(got) == 12
+    assert_same_outputs(got, want)
     # the goal changes mid-bag, and so does the likelihood: completing with the old goal differs
     late = [t for topic, _, t, _ in msgs if topic == MAP][-1]
     stale = expected(completer, [m for m in read(src)[0] if m[2] == late], lambda t: (1,))
@@ -170,7 +194,8 @@ def test_batch_sizes_give_identical_bags(tiny_path, capsys, tmp_path, bag_path):
                          '--publish-layers')
         assert rc == 0, err
         runs[batch] = outputs(read(tmp_path / f'b{batch}.mcap')[0])
-    assert len(runs[1]) == 3 * 18 and runs[1] == runs[3]
+    assert len(runs[1]) == 3 * 18
+    assert_same_outputs(runs[3], runs[1])
 
 
 def test_batch_completer_equals_single_calls(completer):
@@ -188,8 +213,9 @@ def test_batch_completer_equals_single_calls(completer):
         jobs.append(lambda c: c.complete_labels(np.full((4, 4), 99, np.int8), GridInfo(4, 4, 0.05)))
         batched = batcher.complete_many(jobs)
     assert isinstance(batched[-1], ValueError)  # a bad map fails alone
-    for a, b in zip(single, batched[:-1]):
-        assert np.array_equal(a.labels, b.labels) and np.array_equal(a.goal_percent, b.goal_percent)
+    for a, b in zip(single, batched[:-1]):  # other batch sizes: equal to float rounding
+        assert np.mean(a.labels != b.labels) < 1e-3
+        assert np.abs(a.goal_percent.astype(int) - b.goal_percent).max() <= 1
     assert not np.array_equal(single[0].labels, single[3].labels)  # a mix-up would show
 
 
@@ -199,13 +225,13 @@ def test_sqlite3_directory_both_ways(tiny_path, completer, capsys, tmp_path, bag
     assert rc == 0, err
     assert (tmp_path / 'out' / 'metadata.yaml').is_file() and list((tmp_path / 'out').glob('*.db3'))
     want = expected(completer, read(src)[0], explore_goal)
-    assert outputs(read(tmp_path / 'out')[0]) == want
+    assert_same_outputs(outputs(read(tmp_path / 'out')[0]), want)
     assert_copied(src, tmp_path / 'out')
     # a single .db3 file out of an mcap bag, and sqlite3 storage asked for a .mcap name
     rc, _, err = run(tiny_path, capsys, bag_path('explore_labels.mcap'), tmp_path / 'one.db3')
     assert rc == 0, err
     one, conns = read(tmp_path / 'one.db3')
-    assert outputs(one) == want
+    assert_same_outputs(outputs(one), want)
     # the .mcap has no type hashes: they are computed from its definitions, as recorded ones
     recorded = read(src)[1]
     assert [conns[t].digest for t in (MAP, GOAL)] == [recorded[t].digest for t in (MAP, GOAL)]
@@ -221,7 +247,8 @@ def test_layers_input_with_layer_outputs(tiny_path, completer, capsys, tmp_path,
     msgs, conns = read(tmp_path / 'out.mcap')
     got = outputs(msgs)
     want = expected(completer, read(src)[0], explore_goal, publish_layers=True, layers=True)
-    assert len(want) == 6 * 18 and got == want
+    assert len(want) == 6 * 18
+    assert_same_outputs(got, want)
     for topic in layer_topics('/fastmap/completed_map', completer.layer_names):
         assert conns[topic].ext.offered_qos_profiles[0].durability == QosDurability.TRANSIENT_LOCAL
     assert_copied(src, tmp_path / 'out.mcap')
@@ -260,7 +287,7 @@ def test_unrelated_topics_copied_unchanged(tiny_path, capsys, tmp_path, grid_raw
     # --goal before the bag's first goal, then bed, kept over the two invalid ones
     decodable = [m for m in got if not m[3].endswith(b'garbage')]
     want = expected(completer, decodable, lambda t: (4,) if t > T0 + 12 * 10**8 else (1,))
-    assert outputs(got) == want
+    assert_same_outputs(outputs(got), want)
 
 
 def test_refuses_to_overwrite_unless_forced(tiny_path, capsys, tmp_path, bag_path):
@@ -476,6 +503,5 @@ def test_equals_the_live_node(tiny_path, capsys, tmp_path, bag_path):
         t = log_time[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec]
         for name in ('completed_map', 'goal_likelihood'):
             mine = offline['/fastmap/' + name, t]
-            assert grid_info(outs[name]) == grid_info(mine)
-            np.testing.assert_array_equal(grid_values(outs[name]), grid_values(mine))
+            assert_grids_close(outs[name], mine, labels=name == 'completed_map')
     assert {goal for _, _, goal in played} == {'chair', 'potted plant'}

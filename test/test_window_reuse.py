@@ -1,5 +1,7 @@
 """A map that grows a little at a time: only the windows whose input changed are recomputed, and
-the result equals a full recompute exactly."""
+the result equals a full recompute exactly (window reuse runs one window per model call, so a
+fresh completer with reuse on computes every window the same way), and a batched recompute to
+float rounding (kernels are chosen by batch size)."""
 import numpy as np
 import pytest
 
@@ -37,9 +39,14 @@ def test_reused_windows_equal_a_full_recompute(tiny):
     for i, grid in enumerate(maps):
         info = GridInfo(520, 520, 0.05, ORIGIN, 'map', (i, 0))
         got = streaming.complete_labels(grid, info, (2,))
-        want = MapCompleter(tiny, reuse_windows=False).complete_labels(grid, info, (2,))
+        fresh = MapCompleter(tiny, reuse_windows=True)
+        want = fresh.complete_labels(grid, info, (2,))
+        assert fresh.window_cache.reused == 0
         np.testing.assert_array_equal(got.labels, want.labels)
         np.testing.assert_array_equal(got.goal_percent, want.goal_percent)
+        batched = MapCompleter(tiny, reuse_windows=False).complete_labels(grid, info, (2,))
+        assert np.mean(got.labels != batched.labels) < 1e-3
+        assert np.abs(got.goal_percent.astype(int) - batched.goal_percent).max() <= 1
         cache = streaming.window_cache
         if i == 0:
             assert cache.reused == 0 and cache.computed == 9
