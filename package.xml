@@ -26,6 +26,7 @@
        rosbags (the bag tool and the demo's bags) -->
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -1,17 +1,45 @@
-"""Shared fixtures: ROS isolation for the test run, one loaded model, the bundled bags."""
+"""Shared fixtures: ROS and package isolation for the test run, one loaded model, the bundled bags."""
 import importlib.util
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
 
-# Every ROS participant the test run creates (in-process or child processes) stays on this
-# machine and in a domain of its own, so parallel test runs and other robots do not interfere.
-os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 100)
-os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+import ros_env
 
 ROOT = Path(__file__).resolve().parent.parent
 BAGS = ROOT / 'bags'
+
+# Every ROS participant the test run creates (in-process or child processes) stays on this
+# machine and in a domain of its own, claimed on this host (ros_env), so parallel test runs and
+# other robots do not interfere. Set at import: rclpy reads the domain when a context starts, and
+# module fixtures start nodes before any test runs.
+RUN_DIR = tempfile.mkdtemp(prefix=f'fastmap_ros_tests_{os.getpid()}_')
+ENV = ros_env.environment(ros_env.claim_domain(), os.path.join(RUN_DIR, 'cache'), os.path.join(RUN_DIR, 'log'))
+for _k, _v in ENV.items():
+    if _v is None:
+        os.environ.pop(_k, None)
+    else:
+        os.environ[_k] = _v
+TORCH_THREADS = 1  # a model trains beside the tests: torch runs on one thread unless a test asks
+
+
+def pytest_sessionfinish(session):
+    shutil.rmtree(RUN_DIR, ignore_errors=True)
+
+
+@pytest.fixture(autouse=True)
+def isolated(monkeypatch):
+    """Each test starts in the run's environment (no $FASTMAP_BACKEND, the run's export cache, the
+    whitelisted ROS variables) and on TORCH_THREADS torch threads, whatever an earlier test or
+    in-process tool (demo.main, a FastMap with threads=N) changed; what it changes is undone."""
+    import torch
+    ros_env.apply(ENV, monkeypatch)
+    torch.set_num_threads(TORCH_THREADS)
+    yield
+    torch.set_num_threads(TORCH_THREADS)
 
 
 def _load_make_bags():

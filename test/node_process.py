@@ -1,7 +1,6 @@
 """Test helpers that meet the package as a user does: the installed executables as child processes
 (started from a directory that holds a decoy `fastmap_ros/` source tree), and a plain rclpy client
 in a context of its own that talks to them over DDS."""
-import itertools
 import os
 import signal
 import subprocess
@@ -22,6 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+import ros_env
 from fastmap_ros.tools.bag_player import stamp_of, TopicLog
 
 TIMEOUT = 60.0
@@ -29,11 +29,6 @@ LIB = Path(sys.prefix) / 'lib' / 'fastmap_ros'
 LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 DECOY = 'raise ImportError("the source tree shadowed the installed fastmap_ros")\n'
-# ROS domains for child processes (and in-process nodes that need a domain of their own): within
-# the documented safe range 0..101, each handed out once, apart from the test process's own domain
-# (conftest: 1 + pid % 100); they start after it, so test sessions of other processes mostly differ
-_domains = itertools.count(1)
-DOMAINS = 101
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')  # this process's client and every child
 
 
@@ -52,12 +47,10 @@ def decoy_dir(tmp_path: Path) -> Path:
 
 
 def fresh_domain() -> str:
-    """A ROS domain in 1..101 that no other fresh_domain() call of this process got, nor its own."""
-    own = int(os.environ.get('ROS_DOMAIN_ID', '0'))
-    k = next(_domains)
-    assert k < DOMAINS, 'ran out of ROS domains in the safe range'
-    domain = 1 + (own + k - 1) % DOMAINS  # own + k, wrapped into 1..101: never own
-    return str(domain)
+    """A ROS domain for child processes (and in-process nodes that need a domain of their own):
+    claimed on this host (ros_env.claim_domain), so no other call, test run or the run's own domain
+    has it."""
+    return str(ros_env.claim_domain(avoid={int(os.environ.get('ROS_DOMAIN_ID', '0'))}))
 
 
 def own_shm_segments(pid: int) -> set:

@@ -562,3 +562,32 @@ def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch)
         assert not [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_a_model_load_that_hangs_fails_start_up_with_a_clear_error(monkeypatch):
+    """The constructor waits for the worker's build with a timeout: a build that hangs gives a
+    StartupTimeout naming the wait (main: one 'cannot start' line, exit 1), and the worker, once
+    its build returns, ends without serving."""
+    import fastmap_ros.ros.completer_node as completer_node
+    release, entered = threading.Event(), threading.Event()
+
+    def hanging(*args, **kwargs):
+        entered.set()
+        release.wait(60)
+        return object()
+    monkeypatch.setattr(completer_node, 'MapCompleter', hanging)
+    monkeypatch.setattr(CompleterNode, 'STARTUP_TIMEOUT_S', 0.5)
+    context = Context()
+    rclpy.init(context=context)
+    before = set(threading.enumerate())
+    try:
+        with pytest.raises(completer_node.StartupTimeout, match='did not load the model in 0.5 s'):
+            CompleterNode('completer_hang', context=context, parameter_overrides=[Parameter('backend', value='torch')])
+        assert entered.is_set()
+        (worker,) = [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
+        release.set()
+        worker.join(10)
+        assert not worker.is_alive()
+    finally:
+        release.set()
+        rclpy.try_shutdown(context=context)

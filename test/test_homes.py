@@ -1,4 +1,6 @@
 """The home generator (fastmap_ros.worlds.homes), its exploration, and the demo's picture."""
+import os
+
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -86,8 +88,13 @@ def test_demo_draws_four_panels_from_the_bundled_bag(tmp_path):
     pytest.importorskip('rclpy')
     from PIL import Image
     from fastmap_ros.tools import demo
+    import torch
+    from node_process import fresh_domain
     out = tmp_path / 'demo.png'
-    assert demo.main(['--output', str(out), '--domain-id', '77']) == 0
+    before = (dict(os.environ), torch.get_num_threads())
+    domain = fresh_domain()
+    assert demo.main(['--output', str(out), '--domain-id', domain, '--threads', '2']) == 0
+    assert (dict(os.environ), torch.get_num_threads()) == before  # nothing of the caller's changed
     img = np.asarray(Image.open(out).convert('RGB'))
     rows, truth, route = demo.bag_inputs(demo.default_bag())
     assert truth is not None and route is not None and len(route) > 10

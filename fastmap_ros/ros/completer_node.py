@@ -148,7 +148,14 @@ def make_executor(context=None) -> SingleThreadedExecutor:
     return SingleThreadedExecutor(context=context)
 
 
+class StartupTimeout(TimeoutError):
+    """The worker thread did not finish building the completer (loading the model) in time."""
+
+
 class CompleterNode(Node):
+    # loading the shipped model takes about 2 s on 2 cores; a build still running after this is
+    # stuck (a hung file system, a starved CPU), and start-up fails with one line instead of waiting
+    STARTUP_TIMEOUT_S = 300.0
 
     def __init__(self, node_name: str = 'completer', *, model=None, **kwargs):
         """model: an already loaded fastmap_ros.runtime.inference.FastMap to use instead of model_path
@@ -193,7 +200,10 @@ class CompleterNode(Node):
 
         self._worker = threading.Thread(target=run, name='fastmap_worker', daemon=True)
         self._worker.start()
-        ready.wait()
+        if not ready.wait(self.STARTUP_TIMEOUT_S):
+            self._abandon.set()  # should the build finish after all, the worker ends without serving
+            self._go.set()
+            raise StartupTimeout(f'the worker thread did not load the model in {self.STARTUP_TIMEOUT_S:g} s')
         if 'error' in built:
             raise built['error']
         return built['completer']
@@ -603,6 +613,12 @@ def main(args=None):
             node = CompleterNode()
         except Exception as e:  # configuration or model file errors: say why, no traceback
             get_logger('completer').fatal(f'cannot start: {type(e).__name__}: {e}')
+            if isinstance(e, StartupTimeout):
+                # the worker may still be inside torch: no interpreter shutdown under it (see below)
+                rclpy.try_shutdown()
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(1)
             return 1
         executor = make_executor()
         executor.add_node(node)

@@ -264,9 +264,22 @@ def main(argv=None):
     ap.add_argument('--domain-id', type=int, default=None,
                     help='ROS_DOMAIN_ID for the demo (default: 100 + pid %% 100)')
     args = ap.parse_args(argv)
-    os.environ['ROS_DOMAIN_ID'] = str(args.domain_id if args.domain_id is not None
-                                      else 100 + os.getpid() % 100)
-    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    domain = args.domain_id if args.domain_id is not None else 100 + os.getpid() % 100
+    # the domain goes to the demo's own context, not to the environment of the calling process; the
+    # discovery range is read from the environment only, so it is set for the run and put back
+    localhost = 'ROS_AUTOMATIC_DISCOVERY_RANGE' not in os.environ
+    if localhost:
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    try:
+        return _run(args, domain)
+    finally:
+        if localhost:
+            os.environ.pop('ROS_AUTOMATIC_DISCOVERY_RANGE', None)
+
+
+def _run(args, domain: int) -> int:
+    import torch
+    threads = torch.get_num_threads()  # the node sets torch's (process-wide) thread count
     if args.floor:
         source = f'{args.floor[1]} of {args.floor[0]}'
         rows, truth, route = floor_inputs(*args.floor)
@@ -290,7 +303,7 @@ def main(argv=None):
     from fastmap_ros.ros.completer_node import CompleterNode, make_executor
 
     context = Context()
-    rclpy.init(args=['fastmap_demo'], context=context)
+    rclpy.init(args=['fastmap_demo'], context=context, domain_id=domain)
     nodes, executor, thread = [], None, None
     try:
         params = [Parameter('threads', value=args.threads), Parameter('model_path', value=args.model),
@@ -326,5 +339,6 @@ def main(argv=None):
         rclpy.try_shutdown(context=context)
         if thread is not None:
             thread.join(timeout=5.0)
+        torch.set_num_threads(threads)
     print(os.path.abspath(path))
     return 0

@@ -1,0 +1,43 @@
+"""The test run's isolation (conftest, ros_env): ROS domains claimed per host, the package's own
+variables and the ROS environment set for every test and child process."""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import conftest
+import ros_env
+
+HERE = Path(__file__).resolve().parent
+
+
+def test_a_domain_held_by_another_process_is_not_claimed(monkeypatch):
+    child = subprocess.Popen(
+        [sys.executable, '-c', 'import sys, ros_env; print(ros_env.claim_domain(), flush=True); sys.stdin.read()'],
+        cwd=HERE, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        domain = int(child.stdout.readline())
+        assert domain in ros_env.DOMAINS and domain != int(os.environ['ROS_DOMAIN_ID'])
+        monkeypatch.setattr(ros_env, 'DOMAINS', range(domain, domain + 1))
+        with pytest.raises(RuntimeError, match='taken on this host'):
+            ros_env.claim_domain()
+    finally:
+        child.communicate('', timeout=30)
+    assert child.returncode == 0
+
+
+def test_the_run_s_own_domain_is_locked_by_this_process():
+    domain = int(os.environ['ROS_DOMAIN_ID'])
+    assert domain in ros_env._held and not ros_env._held[domain].closed
+
+
+def test_each_test_gets_the_run_s_environment():
+    assert 'FASTMAP_BACKEND' not in os.environ  # an outer $FASTMAP_BACKEND=onnx-int8 stays outside
+    assert os.environ['FASTMAP_CACHE'].startswith(conftest.RUN_DIR)
+    assert os.environ['ROS_LOG_DIR'].startswith(conftest.RUN_DIR)
+    assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert os.environ['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+    foreign = [k for k in os.environ if k.startswith(ros_env.ROS_PREFIXES) and k not in conftest.ENV]
+    assert not foreign
