@@ -171,8 +171,12 @@ def test_labels_mcap_equal_map_completer_and_follow_goal(tiny_path, completer, c
     assert_same_outputs(got, want)
     # the goal changes mid-bag, and so does the likelihood: completing with the old goal differs
     late = [t for topic, _, t, _ in msgs if topic == MAP][-1]
-    stale = expected(completer, [m for m in read(src)[0] if m[2] == late], lambda t: (1,))
-    assert stale['/fastmap/goal_likelihood', late] != got['/fastmap/goal_likelihood', late]
+    (late_map,) = [m for m in read(src)[0] if m[2] == late]
+    stale = expected(completer, [late_map], lambda t: (1,))
+    unobserved = grid_values(deserialize(late_map[3], GRID_TYPE)) == -1  # observed cells: what was seen
+    assert unobserved.any() and not np.array_equal(
+        grid_values(deserialize(stale['/fastmap/goal_likelihood', late], GRID_TYPE))[unobserved],
+        grid_values(deserialize(got['/fastmap/goal_likelihood', late], GRID_TYPE))[unobserved])
     # stamped like the input, written at its log time, latched QoS
     for (topic, t), raw in got.items():
         msg = deserialize(raw, GRID_TYPE)

@@ -229,8 +229,9 @@ def test_goal_change_recompletes_with_new_likelihood(ros):
     bed = ros.labels.wait_outputs((2000, 1), marks)
     check_label_outputs(chair, msg)
     check_label_outputs(bed, msg)
-    assert not np.array_equal(grid_values(chair['goal_likelihood']),
-                              grid_values(bed['goal_likelihood']))
+    unobserved = grid_values(msg) == -1  # observed cells carry what was seen for either goal
+    assert unobserved.any() and not np.array_equal(grid_values(chair['goal_likelihood'])[unobserved],
+                                                   grid_values(bed['goal_likelihood'])[unobserved])
 
 
 def test_service_returns_completed_map(ros):

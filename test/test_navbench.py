@@ -52,6 +52,18 @@ def test_oracle_beats_nearest_frontier_where_it_must(run):
     assert min(c[1] for c in runs['fbe'][0].path) < 80 <= min(c[1] for c in runs['oracle'][0].path)
 
 
+def test_guided_policy_beats_nearest_frontier_where_it_must(run):
+    """The corridor is built for the goal likelihood to pay off: the guided policy passes the nearest
+    frontier's dead end by (FBE walks to column 40 of it) and is shorter on every episode."""
+    results, runs, _ = run
+    fbe, guided = results['fbe'], results['fastmap']
+    assert guided['SR'] == 100.0
+    assert guided['SPL'] > fbe['SPL'] + 10.0  # 86.6 against 68.2 when written
+    for a, b in zip(runs['fastmap'], runs['fbe']):
+        assert a.travelled < b.travelled
+        assert min(c[1] for c in a.path) > 70 > min(c[1] for c in b.path)  # the dead end ends at 80
+
+
 def test_picture_is_written(run, tmp_path):
     results, runs, _ = run
     from PIL import Image

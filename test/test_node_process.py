@@ -223,7 +223,9 @@ def test_latched_input_late_subscriber_diagnostics_goals_and_runtime_parameters(
             model.use_context = use_context
         np.testing.assert_array_equal(grid_values(out['completed_map']), want.labels)
         np.testing.assert_array_equal(grid_values(out['goal_likelihood']), want.goal_percent)
-        assert not np.array_equal(grid_values(out['goal_likelihood']), grid_values(first['goal_likelihood']))
+        unobserved = grid_values(msg) == -1  # observed cells carry what was seen for either goal
+        assert unobserved.any() and not np.array_equal(grid_values(out['goal_likelihood'])[unobserved],
+                                                       grid_values(first['goal_likelihood'])[unobserved])
         late.diag.wait(lambda a: status_of(a) is not None and diag_values(status_of(a))['decoder'] == 'patch')
     finally:
         for client in (early, late):

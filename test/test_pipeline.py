@@ -65,7 +65,8 @@ def test_goal_change_changes_likelihood(completer):
     info = GridInfo(224, 224, 0.05)
     chair = completer.complete_labels(labels_in, info, goals=[1])
     bed = completer.complete_labels(labels_in, info, goals=[4])
-    assert not np.array_equal(chair.goal_percent, bed.goal_percent)
+    # the model's part: observed cells carry what was seen for either goal, so compare the others
+    assert (~observed).any() and not np.array_equal(chair.goal_percent[~observed], bed.goal_percent[~observed])
     # observed cells: the likelihood is what was seen (100 on a seen chair, 0 elsewhere)
     np.testing.assert_array_equal(chair.goal_percent[observed],
                                   np.where(labels_in[observed] == 2, 100, 0))
@@ -80,14 +81,23 @@ def test_no_goal_gives_zero_likelihood(completer):
     assert not result.goal_percent.any()
 
 
-def test_same_input_same_output(completer):
-    """The node and the bag tool must agree: completion is deterministic."""
+def test_same_input_same_output(model):
+    """The node and the bag tool must agree: completion is deterministic. Two completers without
+    window reuse, so that the second result is computed again, not the first one's windows reused;
+    then one with reuse, whose second call is a cache hit giving the same."""
     _, _, _, labels_in = partial_map(3, 260, 230)
     info = GridInfo(230, 260, 0.05)
-    a = completer.complete_labels(labels_in, info, goals=[2])
-    b = completer.complete_labels(labels_in.copy(), info, goals=[2])
+    a = MapCompleter(model, reuse_windows=False).complete_labels(labels_in, info, goals=[2])
+    b = MapCompleter(model, reuse_windows=False).complete_labels(labels_in.copy(), info, goals=[2])
     np.testing.assert_array_equal(a.labels, b.labels)
     np.testing.assert_array_equal(a.goal_percent, b.goal_percent)
+    reusing = MapCompleter(model, reuse_windows=True)
+    c = reusing.complete_labels(labels_in, info, goals=[2])
+    assert reusing.window_cache.computed > 0 and reusing.window_cache.reused == 0
+    d = reusing.complete_labels(labels_in.copy(), info, goals=[2])
+    assert reusing.window_cache.computed == 0 and reusing.window_cache.reused > 0
+    np.testing.assert_array_equal(c.labels, d.labels)
+    np.testing.assert_array_equal(c.goal_percent, d.goal_percent)
 
 
 def test_layer_input_keeps_observed_percent(model):
