@@ -42,7 +42,7 @@ SETTINGS = (
             'Inference backend: torch, torch-bf16 (the transformer in bfloat16: fast on CPUs with AMX '
             'or AVX-512 BF16), onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or auto '
             '(fastest that passes the accuracy gate). An ONNX export not cached yet is made in a child '
-            'process (the node runs on torch meanwhile) and cached beside the model.', choices=BACKENDS),
+            'process (the node runs on torch meanwhile) and cached in the user cache folder.', choices=BACKENDS),
     Setting('context_decoder', True,
             "true: decode masked cells with the model file's context decoder, which also sees the "
             'observed cells around each patch and their nearest fill (no effect with a model that has '

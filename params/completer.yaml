@@ -10,7 +10,8 @@ completer:
     # Inference backend: torch, torch-bf16 (the transformer in bfloat16: fast on CPUs with AMX or
     # AVX-512 BF16), onnx (ONNX Runtime fp32), onnx-int8 (dynamic int8), or auto (fastest that passes
     # the accuracy gate). An ONNX export not cached yet is made in a child process (the node runs on
-    # torch meanwhile) and cached beside the model. One of: auto, torch, torch-bf16, onnx, onnx-int8.
+    # torch meanwhile) and cached in the user cache folder. One of: auto, torch, torch-bf16, onnx,
+    # onnx-int8.
     backend: "auto"
     # true: decode masked cells with the model file's context decoder, which also sees the observed
     # cells around each patch and their nearest fill (no effect with a model that has none); false:

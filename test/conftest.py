@@ -31,12 +31,14 @@ def pytest_sessionfinish(session):
 
 
 @pytest.fixture(autouse=True)
-def isolated(monkeypatch):
-    """Each test starts in the run's environment (no $FASTMAP_BACKEND, the run's export cache, the
-    whitelisted ROS variables) and on TORCH_THREADS torch threads, whatever an earlier test or
-    in-process tool (demo.main, a FastMap with threads=N) changed; what it changes is undone."""
+def isolated(monkeypatch, tmp_path_factory):
+    """Each test starts in the run's environment (no $FASTMAP_BACKEND, the whitelisted ROS
+    variables), with an export cache of its own (module fixtures export into the run's) and on
+    TORCH_THREADS torch threads, whatever an earlier test or in-process tool (demo.main, a FastMap
+    with threads=N) changed; what it changes is undone."""
     import torch
     ros_env.apply(ENV, monkeypatch)
+    monkeypatch.setenv('FASTMAP_CACHE', str(tmp_path_factory.mktemp('fastmap_cache')))
     torch.set_num_threads(TORCH_THREADS)
     yield
     torch.set_num_threads(TORCH_THREADS)

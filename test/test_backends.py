@@ -9,6 +9,7 @@ the gate by what the code decides from the agreement it measures."""
 import logging
 import os
 import shutil
+import tempfile
 import threading
 import time
 
@@ -157,7 +158,8 @@ def test_export_cache_reuse_and_hash_change(small, tmp_path, monkeypatch):
     first = FastMap(path, threads=1, backend='onnx-int8')
     assert first.backend == 'onnx-int8' and len(calls) == 1
     sha = backends.file_sha256(path)
-    files = sorted(os.listdir(tmp_path))
+    assert not any(f.endswith('.onnx') for f in os.listdir(tmp_path))  # nothing beside the model
+    files = sorted(os.listdir(backends.user_cache_dir()))
     assert f'm.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.onnx' in files
     assert f'm.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.int8.onnx' in files
     for backend in ('onnx', 'onnx-int8'):  # second loads: no export
@@ -186,6 +188,7 @@ def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
     second load reads the decision."""
     calls, measured = [], []
     monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, calls))
+    monkeypatch.setattr(backends, 'cpu_busy', lambda: False)
     real_measure = backends.measure
 
     def measure(*args, **kwargs):
@@ -206,6 +209,39 @@ def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
     data = backends._read_json(backends.cache_paths(path, backends.file_sha256(path))['decision'])
     (entry,) = data['decisions'].values()
     assert entry['backend'] == 'onnx' and entry['results']['onnx']['agreement'] == 0.999
+    assert entry['cpu'] == backends.cpu_key() and backends.is_prepared(path, 'auto', 1)
+    # the same cache on another CPU (a shared home folder, a copied image): measured again
+    monkeypatch.setattr(backends, 'cpu_key', lambda cpuinfo=None: 'Intel(R) Xeon(R) Platinum|amx_bf16,avx512f')
+    assert not backends.is_prepared(path, 'auto', 1)
+    assert FastMap(path, threads=1, backend='auto').backend == 'onnx' and measured == [1, 1]
+    data = backends._read_json(backends.cache_paths(path, backends.file_sha256(path))['decision'])
+    assert sorted(e['cpu'] for e in data['decisions'].values()) == sorted(
+        [entry['cpu'], 'Intel(R) Xeon(R) Platinum|amx_bf16,avx512f'])
+
+
+def test_auto_decision_made_on_a_busy_cpu_is_not_reused(small, tmp_path, monkeypatch):
+    measured = []
+    monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, []))
+    monkeypatch.setattr(backends, 'cpu_busy', lambda: True)
+    monkeypatch.setattr(backends, 'measure', lambda runners, **kw: measured.append(1) or {
+        k: {'agreement': 1.0, 'ms': 1.0 if k == 'onnx' else 5.0} for k in runners})
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    for _ in range(2):
+        assert FastMap(path, threads=1, backend='auto').backend == 'onnx'
+    assert measured == [1, 1] and not backends.is_prepared(path, 'auto', 1)
+    assert not os.path.exists(backends.cache_paths(path, backends.file_sha256(path))['decision'])
+
+
+# /proc/cpuinfo lines of the two kinds of CPU this project runs on (flags shortened)
+XEON = ('model name\t: Intel(R) Xeon(R) Platinum 8480+\n'
+        'flags\t\t: fpu sse2 avx2 fma avx512f avx512_vnni amx_tile amx_bf16\n')
+EPYC = 'model name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 fma f16c pclmulqdq\n'
+
+
+def test_cpu_key_names_the_model_and_the_kernel_flags():
+    assert backends.cpu_key(XEON) == 'Intel(R) Xeon(R) Platinum 8480+|amx_bf16,amx_tile,avx2,avx512_vnni,avx512f,fma'
+    assert backends.cpu_key(EPYC) == 'AMD EPYC|avx2,f16c,fma'
+    assert backends.cpu_key(EPYC.replace('avx2 ', '')) != backends.cpu_key(EPYC)
 
 
 def test_choose_takes_the_fastest_that_passes_the_gate():
@@ -229,7 +265,8 @@ def test_fallback_to_torch_when_export_fails(small, tmp_path, monkeypatch, caplo
             model = FastMap(path, threads=1, backend=backend)
         assert model.backend == 'torch' and model._runner is None, backend
         assert 'exporter exploded' in caplog.text
-    assert not any(f.endswith('.json') for f in os.listdir(tmp_path))  # a failed export is retried next time
+    # a failed export is retried next time
+    assert not any(f.endswith('.json') for f in os.listdir(backends.user_cache_dir()))
     layers, observed, goals = gate
     got = model.complete_windows(layers[:1], observed[:1], goals[:1])
     ref = small['torch'].complete_windows(layers[:1], observed[:1], goals[:1])
@@ -247,15 +284,24 @@ def test_fallback_when_onnxruntime_cannot_load(small, tmp_path, monkeypatch, cap
     assert 'onnxruntime' in caplog.text
 
 
-def test_unwritable_model_folder_uses_the_user_cache(tmp_path, monkeypatch):
-    model_dir, cache = tmp_path / 'ro', tmp_path / 'cache'
-    model_dir.mkdir()
-    monkeypatch.setenv('FASTMAP_CACHE', str(cache))
+def test_exports_live_in_the_user_cache_never_beside_the_model(tmp_path, monkeypatch):
     sha = 'ab' * 32
-    assert os.path.dirname(backends.cache_paths(str(model_dir / 'x.safetensors'), sha)['onnx']) == str(model_dir)
-    monkeypatch.setattr(backends, '_writable', lambda folder: str(folder) != str(model_dir))
-    paths = backends.cache_paths(str(model_dir / 'x.safetensors'), sha)
-    assert paths['onnx'] == str(cache / f'x.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.onnx')
+    name = f'x.{sha[:16]}.g{onnx_backend.GRAPH_VERSION}.onnx'
+    for var in ('FASTMAP_CACHE', 'ROS_HOME', 'XDG_CACHE_HOME'):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv('HOME', str(tmp_path / 'home'))
+    model = str(tmp_path / 'pkg' / 'x.safetensors')  # as in an installed package
+    assert backends.cache_paths(model, sha)['onnx'] == str(tmp_path / 'home' / '.cache' / 'fastmap_ros' / name)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'xdg'))
+    assert backends.cache_paths(model, sha)['onnx'] == str(tmp_path / 'xdg' / 'fastmap_ros' / name)
+    monkeypatch.setenv('ROS_HOME', str(tmp_path / 'ros'))
+    assert backends.cache_paths(model, sha)['onnx'] == str(tmp_path / 'ros' / 'fastmap_ros' / name)
+    monkeypatch.setenv('FASTMAP_CACHE', str(tmp_path / 'mine'))
+    assert backends.cache_paths(model, sha)['decision'] == str(tmp_path / 'mine' / name.replace('.onnx', '.auto.json'))
+    # a cache folder that cannot be written: a folder of this user's in the temporary directory
+    monkeypatch.setattr(backends, '_writable', lambda folder: str(folder) != str(tmp_path / 'mine'))
+    assert os.path.dirname(backends.cache_paths(model, sha)['onnx']).startswith(tempfile.gettempdir())
+    assert not (tmp_path / 'pkg').exists()
 
 
 def test_backend_argument(tmp_path, monkeypatch):
@@ -279,7 +325,7 @@ def test_background_preparation_starts_on_torch_then_switches(small, tmp_path, c
     before = model.complete_windows(layers, observed, goals)  # serves maps meanwhile
     assert switched.wait(300), 'background preparation did not finish'
     assert names == ['onnx'] and model.backend == 'onnx' and model.preparing is None
-    assert any(f.endswith('.onnx') for f in os.listdir(tmp_path))
+    assert any(f.endswith('.onnx') for f in os.listdir(backends.user_cache_dir()))
     after = model.complete_windows(layers, observed, goals)
     assert _close_share(after[1], before[1], 1e-2) >= 0.99  # onnx now: torch's numbers to rounding
     # the next start finds the graph cached: no background work

@@ -35,7 +35,7 @@ def test_the_run_s_own_domain_is_locked_by_this_process():
 
 def test_each_test_gets_the_run_s_environment():
     assert 'FASTMAP_BACKEND' not in os.environ  # an outer $FASTMAP_BACKEND=onnx-int8 stays outside
-    assert os.environ['FASTMAP_CACHE'].startswith(conftest.RUN_DIR)
+    assert os.environ['FASTMAP_CACHE'] != conftest.ENV['FASTMAP_CACHE'] and not os.listdir(os.environ['FASTMAP_CACHE'])
     assert os.environ['ROS_LOG_DIR'].startswith(conftest.RUN_DIR)
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     assert os.environ['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'

@@ -6,13 +6,15 @@ activations in bfloat16: fast where the CPU has AMX or AVX-512 BF16, slow where 
 export both graphs, run the accuracy gate and a short timing of every candidate on a fixed generated
 input (GATE_WINDOWS windows) and take the fastest backend that passes.
 
-Exports are made once and cached beside the checkpoint, `<stem>.<sha16>.g<version>.onnx` and
-`<stem>.<sha16>.g<version>.int8.onnx` with sha16 the first 16 hex digits of the checkpoint's sha256
-and version onnx_backend.GRAPH_VERSION, or in $FASTMAP_CACHE (default ~/.cache/fastmap_ros) when
-the model folder is not writable. The graphs also carry the full sha256 as metadata; one that does
-not load or match is exported again. auto's decision is cached in `<stem>.<sha16>.g<version>.auto.json`,
-per thread count, core count and library versions (not when an ORT backend failed: the next load
-tries again).
+Exports are made once and cached in the user's cache folder (user_cache_dir(): $FASTMAP_CACHE, else
+$ROS_HOME/fastmap_ros, else $XDG_CACHE_HOME/fastmap_ros, else ~/.cache/fastmap_ros; never in the
+installed package), `<stem>.<sha16>.g<version>.onnx` and `<stem>.<sha16>.g<version>.int8.onnx` with
+sha16 the first 16 hex digits of the checkpoint's sha256 and version onnx_backend.GRAPH_VERSION. The
+graphs also carry the full sha256 as metadata; one that does not load or match is exported again.
+auto's decision is cached in `<stem>.<sha16>.g<version>.auto.json`, per thread count, core count,
+library versions and CPU (model name and the instruction-set flags that change kernels: cpu_key()),
+so a decision made on another CPU is not reused; not cached when an ORT backend failed or when the
+CPU was busy with other work during the timing (cpu_busy()): the next load measures again.
 Nothing here is required to run: any failure logs a warning and the model runs on torch.
 
 is_prepared() says whether a backend would load without exporting or measuring; prepare() does that
@@ -23,8 +25,10 @@ import hashlib
 import json
 import logging
 import os
+import platform
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -56,7 +60,47 @@ def file_sha256(path: str) -> str:
 
 
 def user_cache_dir() -> str:
-    return os.environ.get('FASTMAP_CACHE') or os.path.join(os.path.expanduser('~'), '.cache', 'fastmap_ros')
+    """The user's cache folder for exports and auto's decisions (never the installed package's)."""
+    if os.environ.get('FASTMAP_CACHE'):
+        return os.environ['FASTMAP_CACHE']
+    if os.environ.get('ROS_HOME'):
+        return os.path.join(os.environ['ROS_HOME'], 'fastmap_ros')
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, 'fastmap_ros')
+
+
+# instruction-set flags that decide which kernels torch (oneDNN) and ONNX Runtime (MLAS) run, and so
+# the timing and int8's and bfloat16's agreement: a decision made without one of them (or with one)
+# does not hold for this CPU
+KERNEL_FLAGS = ('avx2', 'fma', 'f16c', 'avx512', 'vnni', 'amx', 'bf16', 'fp16')
+
+
+def cpu_key(cpuinfo: str = None) -> str:
+    """-> 'model name|sorted kernel flags' of this CPU (from /proc/cpuinfo where there is one)."""
+    if cpuinfo is None:
+        try:
+            with open('/proc/cpuinfo') as f:
+                cpuinfo = f.read()
+        except OSError:
+            cpuinfo = ''
+    model, flags = platform.processor() or platform.machine(), set()
+    for line in cpuinfo.splitlines():
+        key, _, value = line.partition(':')
+        key = key.strip()
+        if key == 'model name':
+            model = value.strip()
+        elif key in ('flags', 'Features') and not flags:  # x86, arm64
+            flags = {f for f in value.split() if any(k in f for k in KERNEL_FLAGS)}
+    return f'{model}|{",".join(sorted(flags))}'
+
+
+def cpu_busy() -> bool:
+    """Whether other work keeps the CPU's cores busy (1-minute load average at least the core count):
+    a timing then says more about the load than about the backends."""
+    try:
+        return os.getloadavg()[0] >= (os.cpu_count() or 1)
+    except OSError:
+        return False
 
 
 def _writable(folder: str) -> bool:
@@ -72,11 +116,13 @@ def _writable(folder: str) -> bool:
 
 
 def cache_paths(model_path: str, sha: str) -> dict:
-    """Where the exports of this checkpoint live: its own folder if writable, else the user cache."""
+    """Where the exports of this checkpoint live: the user cache, or a folder of this user's in the
+    temporary directory where that is not writable."""
     key = f'{os.path.splitext(os.path.basename(model_path))[0]}.{sha[:16]}.g{GRAPH_VERSION}'
     names = {'onnx': f'{key}.onnx', 'onnx-int8': f'{key}.int8.onnx', 'decision': f'{key}.auto.json'}
-    beside = os.path.dirname(os.path.abspath(model_path))
-    folder = beside if _writable(beside) else user_cache_dir()
+    folder = user_cache_dir()
+    if not _writable(folder):
+        folder = os.path.join(tempfile.gettempdir(), f'fastmap_ros-{os.getuid() if hasattr(os, "getuid") else 0}')
     return {k: os.path.join(folder, v) for k, v in names.items()}
 
 
@@ -245,15 +291,20 @@ def decide_auto(model, threads: int, paths: dict, sha: str):
         except Exception as e:  # noqa: BLE001 - any failure means: not a candidate
             errors[kind] = f'{type(e).__name__}: {e}'
             log.warning('fastmap: %s backend unavailable (%s); auto leaves it out', kind, errors[kind])
+    busy = cpu_busy()
     results = measure(runners, min_observed=model.min_observed)
+    busy = busy or cpu_busy()
     name = choose(results)
     log.info('fastmap: auto backend %s (%s)', name, ', '.join(
         f'{k} {v["ms"]:.1f} ms/window agreement {v["agreement"]:.4f}' for k, v in results.items()))
-    if errors:  # not cached: the next load tries the export again
+    if busy:
+        log.info('fastmap: the CPU was busy with other work during the timing; the decision is not cached')
+    if errors or busy:  # not cached: the next load tries the export (or the timing) again
         return name, (None if name == 'torch' else runners[name])
     data = cached if cached.get('sha256') == sha else {'sha256': sha, 'decisions': {}}
     data['decisions'][key] = {'backend': name, 'results': results, 'gate_min_agreement': GATE_MIN_AGREEMENT,
-                              'gate_windows': GATE_WINDOWS, 'time': time.strftime('%Y-%m-%dT%H:%M:%S')}
+                              'gate_windows': GATE_WINDOWS, 'time': time.strftime('%Y-%m-%dT%H:%M:%S'),
+                              'cpu': cpu_key()}
     _write_json(paths['decision'], data)
     return name, (None if name == 'torch' else runners[name])
 
@@ -268,13 +319,15 @@ def _runner(model, name: str, threads: int, paths: dict, sha: str):
 
 
 def _decision_key(threads: int) -> str:
-    # the candidates are part of the key: a decision made without one of them is made again
-    return f'threads={threads};cpus={os.cpu_count()};{_versions()};candidates={",".join(BACKENDS[1:])}'
+    # the candidates are part of the key: a decision made without one of them is made again; the CPU
+    # too: a cache folder may be shared (a home folder on several machines, a copied image)
+    return (f'threads={threads};cpus={os.cpu_count()};cpu={cpu_key()};{_versions()};'
+            f'candidates={",".join(BACKENDS[1:])}')
 
 
 def is_prepared(model_path: str, backend: str, threads: int) -> bool:
     """True when select_backend(backend) needs no export and no measurement: the graph (and for
-    auto its cached decision for these threads, cores and versions) is there."""
+    auto its cached decision for these threads, cores, versions and CPU) is there."""
     if backend in TORCH_BACKENDS:
         return True
     try:
@@ -299,31 +352,42 @@ def package_child(module: str, *args) -> tuple:
 
 
 def prepare(model_path: str, backend: str, threads: int, timeout: float = 600.0,
-            started=None) -> bool:
-    """Make the exports (and auto's decision) of a backend in a child process. -> success.
+            started=None):
+    """Make the exports (and auto's decision) of a backend in a child process. -> the backend to
+    run now (for auto the child's choice, also when it was not cached), or None on failure.
     started(proc): called with the child's Popen (to kill it when the caller stops first)."""
     cmd, env = package_child('fastmap_ros.runtime.prepare', model_path, '--backend', backend,
                              '--threads', str(threads))
     try:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     except OSError as e:
         log.warning('fastmap: preparing backend %s failed: %s', backend, e)
-        return False
+        return None
     if started is not None:
         started(proc)
     try:
-        _, err = proc.communicate(timeout=timeout)
+        out, err = proc.communicate(timeout=timeout)
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
         log.warning('fastmap: preparing backend %s took over %.0f s; stopped it', backend, timeout)
-        return False
+        return None
     if proc.returncode < 0:  # killed: the caller stops
-        return False
+        return None
     if proc.returncode != 0:
         log.warning('fastmap: preparing backend %s failed: %s', backend,
                     (err.strip().splitlines() or [f'exit {proc.returncode}'])[-1])
-    return proc.returncode == 0 and is_prepared(model_path, backend, threads)
+        return None
+    if backend != 'auto':
+        return backend if is_prepared(model_path, backend, threads) else None
+    # auto: the child's choice (runtime.prepare's last line), whose graph it left in the cache; its
+    # decision itself may be uncached (a busy CPU), and is measured again at the next start
+    chosen = (out.strip().splitlines() or [''])[-1].rpartition('backend ')[2].strip()
+    if chosen in TORCH_BACKENDS:
+        return chosen
+    if chosen in ORT_BACKENDS and os.path.isfile(cache_paths(model_path, file_sha256(model_path))[chosen]):
+        return chosen
+    return None
 
 
 def select_backend(model, backend: str = None, threads: int = None):

@@ -72,8 +72,9 @@ class FastMap:
 
     def _prepare_backend(self, backend, on_backend):
         try:
-            if prepare(self.path, backend, self._threads, started=self._keep_child):
-                name, runner = select_backend(self, backend, self._threads)
+            chosen = prepare(self.path, backend, self._threads, started=self._keep_child)
+            if chosen:  # auto: the child's choice, so that its measurement is not made again here
+                name, runner = select_backend(self, chosen, self._threads)
                 self._runner, self.backend = runner, name  # the next call uses it
         except Exception as e:  # noqa: BLE001 - stay on torch
             backend_log.warning('fastmap: backend %s not prepared (%s); staying on torch', backend, e)
