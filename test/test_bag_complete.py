@@ -2,8 +2,9 @@
 and goal, whatever the batch size; IN is copied unchanged; OUT appears only when complete."""
 import os
 import shutil
+import signal
 import subprocess
-import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +23,7 @@ from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from fastmap_ros.offline.batching import BatchCompleter
 from fastmap_ros.offline.goal_timeline import GoalTimeline
 from model_fixtures import make_tiny_model
+from node_process import decoy_dir, executable
 from node_replay import replay_through_node
 from msg_adapters import grid_info, grid_values, GridInfo
 
@@ -327,6 +329,37 @@ def test_interrupted_run_leaves_no_output(tiny_path, capsys, tmp_path, monkeypat
     assert list(tmp_path.iterdir()) == []
 
 
+def test_installed_tool_interrupted_mid_run_leaves_no_out(tiny_path, tmp_path, grid_raw, make_bags):
+    """lib/fastmap_ros/bag_complete on a bag of large maps, SIGINT once it writes its staging
+    folder beside OUT: exit 130, one line saying OUT was not written, neither OUT nor the staging
+    folder left."""
+    labels = np.full((1400, 1400), -1, np.int8)
+    labels[:, :700] = 1  # half observed floor: every window of the unknown half is work
+    msgs = [(MAP, GRID_TYPE, T0 + k * 10**9, grid_raw(labels, T0 + k * 10**9)) for k in range(8)]
+    src = write_bag(tmp_path / 'big', msgs, make_bags.TS)
+    out_dir = tmp_path / 'out'
+    out_dir.mkdir()
+    proc = subprocess.Popen([str(executable('bag_complete')), str(src), str(out_dir / 'o.mcap'), '--model',
+                             tiny_path, '--threads', '1', '--backend', 'torch', '--no-progress'],
+                            cwd=decoy_dir(tmp_path / 'cwd'), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not any(out_dir.iterdir()):  # the staging folder: reading done, maps being completed
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert 'Traceback' not in err and 'not written' in err and len(err.strip().splitlines()) == 1, err
+    assert '8 maps completed' not in out
+    assert list(out_dir.iterdir()) == []
+
+
 def test_truncated_bags_give_one_line_errors(tiny_path, capsys, tmp_path, bag_path, grid_raw,
                                              make_bags):
     data = bag_path('explore_labels.mcap').read_bytes()
@@ -337,14 +370,15 @@ def test_truncated_bags_give_one_line_errors(tiny_path, capsys, tmp_path, bag_pa
     for src in (tmp_path / 'cut_sqlite3', db3):
         rc, out, err = run(tiny_path, capsys, src, tmp_path / 'out.mcap')
         assert rc == 1 and str(src) in err and len(err.strip().splitlines()) == 1
-    # the installed entry point: no traceback, nothing written
-    r = subprocess.run([sys.executable, '-m', 'fastmap_ros', 'bag', str(tmp_path / 'cut.mcap'),
+    # the installed tool (lib/fastmap_ros/bag_complete, from a folder with a decoy source tree):
+    # no traceback, nothing written
+    r = subprocess.run([str(executable('bag_complete')), str(tmp_path / 'cut.mcap'),
                         str(tmp_path / 'out.mcap'), '--model', tiny_path, '--threads', '1'],
-                       capture_output=True, text=True, timeout=120, cwd=ROOT)
+                       capture_output=True, text=True, timeout=120, cwd=decoy_dir(tmp_path / 'cwd'))
     assert r.returncode == 1, r.stderr
     assert 'Traceback' not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert 'cut.mcap' in r.stderr and 'truncated or corrupt' in r.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == ['cut.mcap', 'cut_sqlite3']
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['cut.mcap', 'cut_sqlite3', 'cwd']
     # messages missing from what the index promises are an error too
     msgs = [(MAP, GRID_TYPE, T0, grid_raw(np.zeros((8, 8), np.int8), T0))]
     src = write_bag(tmp_path / 'short', msgs, make_bags.TS, StoragePlugin.SQLITE3)

@@ -1,15 +1,19 @@
 """The installed `completer` as a user meets it: lib/fastmap_ros/completer started as a child process
 (from a directory with a decoy fastmap_ros/ source tree), fed and asked from this process over DDS."""
 import json
+import os
+import signal
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
-from node_process import Client, fresh_domain, Process, result_of, stamp_of, start_completer
+from node_process import Client, fresh_domain, Process, result_of, stamp_of, start_completer, TIMEOUT
 
 
 def label_grid(labels, stamp, resolution=0.05):
@@ -306,3 +310,81 @@ def test_installed_bag_tool_decoders_topic_and_storages(tmp_path, maps, model, m
     context, _ = bag_outputs(tmp_path / 'out_context')
     patch, _ = bag_outputs(tmp_path / 'out_patch.mcap')
     assert any(not np.array_equal(grid_values(context[key]), grid_values(patch[key])) for key in context)
+
+
+def _warns(s, count) -> bool:
+    return (s is not None and s.level == DiagnosticStatus.WARN and 'bad input' in s.message
+            and int(diag_values(s)['bad_inputs']) >= count)
+
+
+def test_bad_maps_to_the_installed_node_log_a_line_and_warn(tmp_path, maps):
+    """README, Behaviour: a short map (data length) and one with labels out of -1..16 each give a
+    log line naming the problem and a diagnostics WARN; the node then completes a good map."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1')
+    client = Client(proc.domain, diagnostics=True)
+    try:
+        short = label_grid(np.zeros((10, 10), np.int8), (71, 0))
+        short.data = short.data[:50]
+        out_of_range = label_grid(np.full((10, 10), 42, np.int8), (72, 0))
+        client.wait_connected(client.maps)
+        for k, (bad, words) in enumerate(((short, ('data', '50', '100')), (out_of_range, ('42',)))):
+            start = client.diag.mark()
+            client.maps.publish(bad)
+            s = status_of(client.diag.wait(lambda a: _warns(status_of(a), k + 1), start))
+            line = proc.wait_line(f'stamp {stamp_of(bad)}')
+            assert 'WARN' in line and 'dropped a bad input map' in line, line
+            assert all(w in line for w in words) and all(w in s.message for w in words), (line, s.message)
+        start = client.diag.mark()
+        msg = label_grid(maps[3], (73, 0))
+        check_completion(client.publish_map(msg)['completed_map'], msg)
+        client.diag.wait(lambda a: status_of(a) is not None and status_of(a).level == DiagnosticStatus.OK, start)
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def _children(pid: int) -> list:
+    """Pids of the running (not zombie) child processes of pid."""
+    out = []
+    for entry in os.listdir('/proc'):
+        if entry.isdigit():
+            try:
+                with open(f'/proc/{entry}/stat') as f:
+                    fields = f.read().rsplit(')', 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid and fields[0] != 'Z':
+                out.append(int(entry))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] != 'Z'
+    except OSError:
+        return False
+
+
+def test_sigint_during_an_auto_export_leaves_no_child_process(tmp_path):
+    """backend auto with nothing cached (this test's own export cache): the node serves on torch
+    while a child process exports and measures; SIGINT then ends the node with code 0 and the
+    child with it."""
+    proc = start_completer(tmp_path, 'threads:=1')
+    try:
+        assert 'preparing auto in the background' in proc.wait_line('model ')
+        deadline = time.monotonic() + TIMEOUT
+        while not (kids := [k for k in _children(proc.proc.pid) if 'fastmap_ros.runtime.prepare' in
+                            Path(f'/proc/{k}/cmdline').read_bytes().decode(errors='replace')]):
+            assert time.monotonic() < deadline and proc.proc.poll() is None, proc.output
+            time.sleep(0.05)
+        code = proc.stop(signal.SIGINT)
+    finally:
+        proc.kill()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+    assert 'backend=' not in proc.output.split('preparing auto in the background', 1)[1], 'finished first'
+    deadline = time.monotonic() + 10
+    while any(_running(k) for k in kids) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not any(_running(k) for k in kids), 'the export child outlived the node'
