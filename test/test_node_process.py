@@ -31,8 +31,10 @@ def maps():
 
 @pytest.fixture(scope='module')
 def node(tmp_path_factory):
-    """The installed completer with its defaults (backend auto prepares ONNX Runtime meanwhile)."""
+    """The installed completer with its defaults, once auto's background preparation (the run's
+    export cache starts empty) has switched it, as a node on a prepared cache starts."""
     proc = start_completer(tmp_path_factory.mktemp('completer'))
+    proc.wait_line('from now on', timeout=300)
     client = Client(proc.domain)
     yield proc, client
     client.close()
