@@ -229,8 +229,9 @@ def test_goal_change_recompletes_with_new_likelihood(ros):
     bed = ros.labels.wait_outputs((2000, 1), marks)
     check_label_outputs(chair, msg)
     check_label_outputs(bed, msg)
-    assert not np.array_equal(grid_values(chair['goal_likelihood']),
-                              grid_values(bed['goal_likelihood']))
+    unobserved = grid_values(msg) == -1  # observed cells carry what was seen for either goal
+    assert unobserved.any() and not np.array_equal(grid_values(chair['goal_likelihood'])[unobserved],
+                                                   grid_values(bed['goal_likelihood'])[unobserved])
 
 
 def test_service_returns_completed_map(ros):
@@ -561,4 +562,33 @@ def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch)
         time.sleep(0.2)
         assert not [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
     finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_a_model_load_that_hangs_fails_start_up_with_a_clear_error(monkeypatch):
+    """The constructor waits for the worker's build with a timeout: a build that hangs gives a
+    StartupTimeout naming the wait (main: one 'cannot start' line, exit 1), and the worker, once
+    its build returns, ends without serving."""
+    import fastmap_ros.ros.completer_node as completer_node
+    release, entered = threading.Event(), threading.Event()
+
+    def hanging(*args, **kwargs):
+        entered.set()
+        release.wait(60)
+        return object()
+    monkeypatch.setattr(completer_node, 'MapCompleter', hanging)
+    monkeypatch.setattr(CompleterNode, 'STARTUP_TIMEOUT_S', 0.5)
+    context = Context()
+    rclpy.init(context=context)
+    before = set(threading.enumerate())
+    try:
+        with pytest.raises(completer_node.StartupTimeout, match='did not load the model in 0.5 s'):
+            CompleterNode('completer_hang', context=context, parameter_overrides=[Parameter('backend', value='torch')])
+        assert entered.is_set()
+        (worker,) = [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
+        release.set()
+        worker.join(10)
+        assert not worker.is_alive()
+    finally:
+        release.set()
         rclpy.try_shutdown(context=context)
