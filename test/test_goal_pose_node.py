@@ -8,6 +8,7 @@ import pytest
 from geometry_msgs.msg import PoseArray, PoseStamped
 from sensor_msgs.msg import Image
 
+from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
 from fastmap_ros.completion.goal_pose import frontier_cells
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
@@ -83,6 +84,9 @@ def test_seen_goal_gives_a_pose_next_to_it_facing_it(chair_node):
 
 def test_unseen_goal_gives_a_frontier_pose_near_high_likelihood(chair_node):
     proc, client, guide = chair_node
+    # no robot: an earlier test's robot pose must be stale (robot_pose_timeout_s), so that the pose is
+    # the frontier nearest the most likely region (with a robot, path length weighs against the gain)
+    time.sleep(settings.default('robot_pose_timeout_s') + 1.0)
     _, truth, masks = explore_sequence(21, 224, 224)
     labels = partial_labels(truth, masks[3])
     labels[labels == CHAIR_LABEL] = 1  # no chair seen yet

@@ -24,8 +24,21 @@ def run():
     world = navbench.World('dead_end', dead_end_corridor())
     starts = [(30, 95), (24, 100)]
     episodes = [navbench.Episode(0, CHAIR, s, float(world.success_field(CHAIR)[s])) for s in starts]
-    completer = MapCompleter(threads=1, backend='torch', use_context=False)
+    # the corridor was built for FastMap's per-window marginal, which draws the chair at its far end;
+    # the house-scale prior (the default) has no such cue in a bare corridor (see the test below)
+    completer = MapCompleter(threads=1, backend='torch', use_context=False, likelihood='marginal')
     return navbench.benchmark([world], episodes, navbench.POLICIES, completer, progress=False)
+
+
+def test_default_guidance_is_no_worse_than_nearest_frontier_in_the_corridor(run):
+    world = navbench.World('dead_end', dead_end_corridor())
+    starts = [(30, 95), (24, 100)]
+    episodes = [navbench.Episode(0, CHAIR, s, float(world.success_field(CHAIR)[s])) for s in starts]
+    completer = MapCompleter(threads=1, backend='torch', use_context=False)
+    assert completer.likelihood_in_use == 'prior'
+    results, _, _ = navbench.benchmark([world], episodes, ('fastmap',), completer, progress=False)
+    assert results['fastmap']['SR'] == 100.0
+    assert results['fastmap']['SPL'] >= run[0]['fbe']['SPL'] - 1.0
 
 
 def test_table_lists_every_policy_with_habitat_metrics(run):

@@ -211,8 +211,9 @@ def test_settings_are_validated(model, kwargs):
 def test_overlap_setting_is_used(model):
     _, _, _, labels_in = partial_map(1, 300, 400)
     info = GridInfo(400, 300, 0.05)
-    a = MapCompleter(model, overlap=0.0).complete_labels(labels_in, info, goals=[1])
-    b = MapCompleter(model, overlap=0.75).complete_labels(labels_in, info, goals=[1])
+    # the per-window marginal is what the windows make (the goal prior sees the whole map at once)
+    a = MapCompleter(model, overlap=0.0, likelihood='marginal').complete_labels(labels_in, info, goals=[1])
+    b = MapCompleter(model, overlap=0.75, likelihood='marginal').complete_labels(labels_in, info, goals=[1])
     check_result(a, info, labels_in)
     check_result(b, info, labels_in)
     assert not np.array_equal(a.goal_percent, b.goal_percent)

@@ -79,6 +79,25 @@ class CompletionResult:
                 for topic, values in self.grids(layer_names).items()}
 
 
+def with_prior(source: str, prior, marginal, observed) -> np.ndarray:
+    """The goal likelihood with the goal prior in unobserved cells: the prior itself ('prior') or
+    its geometric mean with the per-window marginal ('fused'); observed cells keep the marginal's
+    value (what was seen)."""
+    unseen = prior if source == 'prior' else np.sqrt(prior * np.clip(marginal, 0.0, 1.0))
+    return np.where(observed, marginal, unseen).astype(np.float32)
+
+
+def goal_where_likely(probs, likelihood, observed, goals, threshold: float) -> np.ndarray:
+    """probs with the goal layers cleared in unobserved cells whose goal likelihood is below
+    threshold. Goal conditioning pulls the transformer towards drawing the goal all over unseen
+    space; the goal prior knows where it is likely (and learnt that outside the home it is not)."""
+    probs = probs.copy()
+    unlikely = ~observed & (likelihood < threshold)
+    for g in goals:
+        probs[g][unlikely] = 0.0
+    return probs
+
+
 def _ms(t0: float) -> float:
     return (time.perf_counter() - t0) * 1e3
 
@@ -260,18 +279,12 @@ class MapCompleter:
             # mean with the per-window marginal); observed cells keep what was seen
             prior = prior_probabilities(self.model.prior, np.where(observed, input_labels, -1), goals,
                                         info.resolution)
-            unseen = prior if source == 'prior' else np.sqrt(prior * np.clip(likelihood, 0.0, 1.0))
-            likelihood = np.where(observed, likelihood, unseen).astype(np.float32)
+            likelihood = with_prior(source, prior, likelihood, observed)
         if goals and self.smoothing > 0:
             # spread the likelihood into unobserved space; observed cells keep their known value
             likelihood = np.where(observed, likelihood, smooth(likelihood, self.smoothing))
         if goals and source != 'marginal':
-            # goal conditioning pulls the transformer towards painting the goal everywhere unseen:
-            # the goal is drawn only where the prior finds it likely (it learnt that outside the home is not)
-            probs = probs.copy()
-            unlikely = ~observed & (likelihood < self.threshold)
-            for g in goals:
-                probs[g][unlikely] = 0.0
+            probs = goal_where_likely(probs, likelihood, observed, goals, self.threshold)
         labels = layers_to_labels(probs, threshold=self.threshold)
         labels = np.where(observed, input_labels, labels).astype(np.int8)
         goal_percent = probs_to_percent(likelihood)

@@ -8,6 +8,7 @@ import numpy as np
 from msg_adapters import layers_to_labels
 
 from fastmap_ros import settings
+from fastmap_ros.completion.completer import goal_where_likely, with_prior
 from fastmap_ros.model.layers import NUM_LAYERS, RESOLUTION_M, WINDOW
 from fastmap_ros.runtime.house_prior import prior_probabilities
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
@@ -37,15 +38,16 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
                                       conditional=conditional)
         probs[s:s + batch] = p
         likelihood[s:s + batch] = g
-    if model.prior is not None and likelihood_source != 'marginal':
+    if model.prior is not None and likelihood_source != 'marginal' and conditional:
+        # as MapCompleter does: the prior in unobserved cells, the goal drawn only where it is likely
         for i, goal in enumerate(goals):
             if goal < 1:
                 continue
-            seen = layers_to_labels(layers[i].astype(np.float32))
-            labels = np.where(observed[i], seen, -1)
+            labels = np.where(observed[i], layers_to_labels(layers[i].astype(np.float32)), -1)
             prior = prior_probabilities(model.prior, labels, (int(goal),), RESOLUTION_M)
-            unseen = prior if likelihood_source == 'prior' else np.sqrt(prior * np.clip(likelihood[i], 0, 1))
-            likelihood[i] = np.where(observed[i], likelihood[i], unseen)
+            likelihood[i] = with_prior(likelihood_source, prior, likelihood[i], observed[i])
+            probs[i] = goal_where_likely(probs[i].astype(np.float32), likelihood[i], observed[i], (int(goal),),
+                                         0.5)
     return probs, likelihood
 
 
