@@ -79,9 +79,9 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
         assert codes[ns] == 0 and 'Traceback' not in proc.output, proc.output
 
 
-def wait_diag(client, pred):
+def wait_diag(client, pred, timeout=60.0):
     return diag_values(status_of(client.diag.wait(lambda a: status_of(a) is not None
-                                                  and pred(diag_values(status_of(a))))))
+                                                  and pred(diag_values(status_of(a))), timeout=timeout)))
 
 
 def pose_msg(node, kind, x, y, age_s=0.0, frame='map'):
@@ -115,9 +115,16 @@ class Goals:
     def send_robot(self, x, y, age_s=0.0, frame='map'):
         """Publish a robot pose and wait until the node's diagnostics show it."""
         self.client.wait_connected(self.robot)
-        self.robot.publish(pose_msg(self.client.node, self.kind, x, y, age_s, frame))
-        wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}')
-                  and v['robot_pose_type'] == self.kind)
+        # the pose subscription is best effort: a pose lost on a loaded machine is sent again
+        for attempt in range(20):
+            self.robot.publish(pose_msg(self.client.node, self.kind, x, y, age_s, frame))
+            try:
+                wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}')
+                          and v['robot_pose_type'] == self.kind, timeout=3.0)
+                return
+            except AssertionError:
+                if attempt == 19:
+                    raise
 
 
 @pytest.mark.parametrize('kind, param', [('PoseWithCovarianceStamped', 'robot_pose_type:=auto'),

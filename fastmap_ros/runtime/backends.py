@@ -357,7 +357,7 @@ def prepare(model_path: str, backend: str, threads: int, timeout: float = 600.0,
     run now (for auto the child's choice, also when it was not cached), or None on failure.
     started(proc): called with the child's Popen (to kill it when the caller stops first)."""
     cmd, env = package_child('fastmap_ros.runtime.prepare', model_path, '--backend', backend,
-                             '--threads', str(threads))
+                             '--threads', str(threads), '--parent', str(os.getpid()))
     try:
         proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     except OSError as e:

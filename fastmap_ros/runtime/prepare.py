@@ -8,26 +8,30 @@ import sys
 import threading
 import time
 
-from fastmap_ros.runtime.backends import BACKENDS
-from fastmap_ros.runtime.inference import FastMap
-
 
 def _exit_with_parent(parent: int):
     """End this process once its parent is gone: a parent stopped between starting this child and
-    keeping its handle (so it could not kill it) must not leave an export running."""
+    keeping its handle (so it could not kill it) must not leave an export running. parent: the pid
+    the parent passed (a parent gone before this runs has already left this process to init)."""
     while os.getppid() == parent:
         time.sleep(0.2)
     os._exit(1)
 
 
 def main(argv=None):
-    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     ap = argparse.ArgumentParser(prog='python -m fastmap_ros.runtime.prepare',
                                  description='Export and cache a model\'s ONNX Runtime backend(s).')
     ap.add_argument('model')
-    ap.add_argument('--backend', choices=BACKENDS, default='auto')
+    ap.add_argument('--backend', default='auto')
     ap.add_argument('--threads', type=int, default=None)
+    ap.add_argument('--parent', type=int, default=None, help='end when this process (the caller) is gone')
     args = ap.parse_args(argv)
+    threading.Thread(target=_exit_with_parent, args=(args.parent or os.getppid(),), daemon=True).start()
+    # the heavy imports (torch) only once the watch runs: the parent may stop while they load
+    from fastmap_ros.runtime.backends import BACKENDS
+    from fastmap_ros.runtime.inference import FastMap
+    if args.backend not in BACKENDS:
+        ap.error(f'--backend must be one of {BACKENDS}')
     logging.basicConfig(level=logging.INFO, format='%(message)s')
     model = FastMap(args.model, threads=args.threads, backend=args.backend)
     print(f'{args.model}: backend {model.backend}')
