@@ -213,14 +213,17 @@ class OutputBag:
         if self.tmp_root.exists():
             shutil.rmtree(self.tmp_root)
         self.tmp_root.mkdir()
-        self._writer = Writer(self._bag_dir, version=9, storage_plugin=STORAGES[self.storage])
-        if self.storage == 'mcap':
-            self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        try:
-            self._writer.open()
-        except Exception as e:
+        try:  # an interrupt before `with` has entered gets no __exit__: drop the staging folder here
+            self._writer = Writer(self._bag_dir, version=9, storage_plugin=STORAGES[self.storage])
+            if self.storage == 'mcap':
+                self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+            try:
+                self._writer.open()
+            except Exception as e:
+                raise BagError(f'cannot write {self.path}: {describe_error(e)}') from None
+        except BaseException:
             self.abort()
-            raise BagError(f'cannot write {self.path}: {describe_error(e)}') from None
+            raise
         return self
 
     def __exit__(self, exc_type, exc, tb):
