@@ -7,7 +7,6 @@ process, best of --repeats each, for a few map sizes. Prints the CPU and the rat
 """
 import argparse
 import os
-import platform
 import sys
 import time
 
@@ -16,21 +15,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from fastmap_ros.completion.completer import MapCompleter  # noqa: E402
 from fastmap_ros.runtime.inference import FastMap  # noqa: E402
+from fastmap_ros.tools.bench import _cpu_name  # noqa: E402
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels  # noqa: E402
 from msg_adapters import GridInfo  # noqa: E402
 
 BED = 4
-
-
-def cpu_name() -> str:
-    try:
-        with open('/proc/cpuinfo') as f:
-            for line in f:
-                if line.startswith('model name'):
-                    return line.split(':', 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or 'unknown CPU'
 
 
 def main(argv=None):
@@ -43,7 +32,7 @@ def main(argv=None):
     if model.prior is None:
         raise SystemExit('the shipped model has no goal prior')
     runs = {name: MapCompleter(model, likelihood=name, reuse_windows=False) for name in ('prior', 'marginal')}
-    print(f'{cpu_name()}, {args.threads} threads, backend {model.backend}')
+    print(f'{_cpu_name()}, {args.threads} threads, backend {model.backend}')
     print('| map cells | marginal ms | prior ms | ratio |')
     print('|---|---|---|---|')
     for size in (224, 448):

@@ -3,7 +3,8 @@ explore with no goal, on a small generated floor."""
 import numpy as np
 
 from fastmap_ros.training import explore_states
-from fastmap_ros.worlds.exploration import coverage, explore, ExploreSettings, frontier_mask
+from fastmap_ros.worlds.exploration import coverage, explore, ExploreSettings
+from fastmap_ros.worlds.paths import frontier_cells
 from fastmap_ros.worlds.robot import World
 
 
@@ -23,8 +24,8 @@ def test_frontiers_are_seen_free_cells_next_to_unseen_ones():
     observed[:, :3] = True
     free = np.ones((5, 5), bool)
     free[0, 2] = False
-    assert frontier_mask(observed, free)[:, 2].tolist() == [False, True, True, True, True]
-    assert not frontier_mask(observed, free)[:, :2].any()
+    assert frontier_cells(observed, free)[:, 2].tolist() == [False, True, True, True, True]
+    assert not frontier_cells(observed, free)[:, :2].any()
 
 
 def test_nearest_frontier_robot_explores_the_whole_floor_and_states_only_grow():

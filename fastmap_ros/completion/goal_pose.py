@@ -25,7 +25,7 @@ import numpy as np
 from scipy import ndimage
 
 from fastmap_ros import settings
-from fastmap_ros.worlds.paths import geodesic, SQRT2
+from fastmap_ros.worlds.paths import frontier_cells, geodesic, SQRT2
 
 FLOOR = 1  # label value of the floor layer (layer 0)
 
@@ -66,17 +66,6 @@ class GoalPlan:
     pose: object = None  # the best Candidate, None: nowhere to go (no goal, nothing reachable)
     candidates: list = field(default_factory=list)  # frontier candidates, best first
     goal_seen: bool = False  # the pose is next to an observed goal cell
-
-
-def frontier_cells(observed: np.ndarray, free: np.ndarray) -> np.ndarray:
-    """Observed free cells with an unobserved 4-neighbour (cells beyond the grid do not count)."""
-    unseen = ~observed
-    near = np.zeros_like(observed)
-    near[1:] |= unseen[:-1]
-    near[:-1] |= unseen[1:]
-    near[:, 1:] |= unseen[:, :-1]
-    near[:, :-1] |= unseen[:, 1:]
-    return observed & free & near
 
 
 def snap(cell, passable: np.ndarray, max_cells: float):

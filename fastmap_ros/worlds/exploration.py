@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fastmap_ros.worlds.paths import geodesic
+from fastmap_ros.worlds.paths import frontier_cells, geodesic
 from fastmap_ros.worlds.robot import Agent, Episode, RES, World
 
 POLICIES = ('nearest', 'random')
@@ -26,21 +26,10 @@ class ExploreSettings:
     max_states: int = 40  # states kept per trajectory (evenly spaced along it when there are more)
 
 
-def frontier_mask(observed: np.ndarray, navigable: np.ndarray) -> np.ndarray:
-    """Observed navigable cells with an unobserved 4-neighbour."""
-    unseen = ~observed
-    near = np.zeros_like(observed)
-    near[1:] |= unseen[:-1]
-    near[:-1] |= unseen[1:]
-    near[:, 1:] |= unseen[:, :-1]
-    near[:, :-1] |= unseen[:, 1:]
-    return observed & navigable & near
-
-
 def pick_frontier(agent: Agent, policy: str, rng: np.random.Generator, s: ExploreSettings):
     """The (row, col) to drive to next, or None when no reachable frontier is left."""
     free = agent.observed & agent.world.navigable
-    front = frontier_mask(agent.observed, agent.world.navigable)
+    front = frontier_cells(agent.observed, agent.world.navigable)
     if front.sum() < s.min_frontier:
         return None
     source = np.zeros_like(free)

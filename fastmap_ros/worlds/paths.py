@@ -1,5 +1,5 @@
-"""Shortest paths on grids (numpy, scipy): the one path metric of the simulated robots, the
-benchmarks and the goal pose."""
+"""Shortest paths and frontiers on grids (numpy, scipy): the one path metric and frontier rule of
+the simulated robots, the benchmarks and the goal pose."""
 import math
 
 import numpy as np
@@ -38,3 +38,14 @@ def geodesic(passable: np.ndarray, sources: np.ndarray) -> np.ndarray:
     dist = dijkstra(graph, directed=False, indices=index[start], min_only=True)
     out[passable] = dist
     return out
+
+
+def frontier_cells(observed: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Observed free cells with an unobserved 4-neighbour (cells beyond the grid do not count)."""
+    unseen = ~observed
+    near = np.zeros_like(observed)
+    near[1:] |= unseen[:-1]
+    near[:-1] |= unseen[1:]
+    near[:, 1:] |= unseen[:, :-1]
+    near[:, :-1] |= unseen[:, 1:]
+    return observed & free & near
