@@ -151,9 +151,5 @@ def upsample(prior: np.ndarray, shape) -> np.ndarray:
     return up[..., :shape[0], :shape[1]]
 
 
-def config_of(module: GoalPrior) -> dict:
-    return module.cfg.to_dict()
-
-
 def build_goal_prior(d: dict) -> GoalPrior:
     return GoalPrior(GoalPriorConfig.from_dict(d))

@@ -16,7 +16,6 @@ Every `val_every` steps the AUC on the val states (the same measure as scripts/l
 goes to RUN_DIR/train_log.jsonl and the weights to RUN_DIR/prior_step<N>.safetensors;
 RUN_DIR/prior_state.pt resumes the run.
 """
-import glob
 import os
 from dataclasses import dataclass
 
@@ -187,8 +186,3 @@ def train_prior(run_dir: str, log, steps_iter, save_state, load_state, tc: Prior
                              'fastmap-prior/1', {'goal_prior': cfg.to_dict()}, {'step': step})
             save_state(state_path, step, {'prior': module}, opt, {'rng_step': step})
     return module, out
-
-
-def list_snapshots(run_dir: str) -> list:
-    return sorted(glob.glob(os.path.join(run_dir, 'prior_step*.safetensors')),
-                  key=lambda p: int(p.rsplit('step', 1)[1].split('.')[0]))
