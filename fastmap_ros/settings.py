@@ -27,7 +27,7 @@ OUTPUT_PREFIX = absolute(OUTPUT_PREFIX_NAME)
 BACKENDS = ('auto', 'torch', 'torch-bf16', 'onnx', 'onnx-int8')
 INPUT_FORMATS = ('labels', 'layers')
 DURABILITIES = ('volatile', 'transient_local')
-GAIN_STATS = ('max', 'mean')
+GAIN_STATS = ('max', 'mean', 'region')
 GOAL_LIKELIHOODS = ('prior', 'fused', 'marginal')
 ROBOT_POSE_TYPES = ('auto', 'PoseStamped', 'PoseWithCovarianceStamped', 'Odometry')
 
@@ -130,8 +130,10 @@ SETTINGS = (
             'within this distance (goal_gain_stat).', lo=0.05, hi=10.0, runtime=True),
     Setting('goal_gain_stat', 'mean',
             "Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within "
-            'goal_gain_radius_m: max (the highest) or mean (their mean: likelihood mass, less swayed by '
-            'one likely cell).', choices=GAIN_STATS, runtime=True),
+            'goal_gain_radius_m: max (the highest), mean (their mean, less swayed by one likely cell) '
+            'or region (the chance that the goal lies in the unobserved space behind the frontier: the '
+            'likelihood summed over the cells nearer to it than to any other frontier).',
+            choices=GAIN_STATS, runtime=True),
     Setting('goal_path_weight', 0.0,
             'Goal pose score: weight of the path length (over known and predicted free cells) from a '
             'frontier on to the most likely goal region, against the path from the robot (weight 1).',

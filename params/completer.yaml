@@ -85,8 +85,10 @@
     # this distance (goal_gain_stat). Range 0.05..10.0. Settable at runtime.
     goal_gain_radius_m: 2.5
     # Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within
-    # goal_gain_radius_m: max (the highest) or mean (their mean: likelihood mass, less swayed by one
-    # likely cell). One of: max, mean. Settable at runtime.
+    # goal_gain_radius_m: max (the highest), mean (their mean, less swayed by one likely cell) or
+    # region (the chance that the goal lies in the unobserved space behind the frontier: the
+    # likelihood summed over the cells nearer to it than to any other frontier). One of: max, mean,
+    # region. Settable at runtime.
     goal_gain_stat: "mean"
     # Goal pose score: weight of the path length (over known and predicted free cells) from a frontier
     # on to the most likely goal region, against the path from the robot (weight 1). Range 0.0..10.0.

@@ -9,7 +9,7 @@ from fastmap_ros.model.checkpoint import (DEFAULT_MODEL, load_context_decoder, l
                                           save_model)
 from fastmap_ros.model.goal_prior import (build_goal_prior, GoalPriorConfig, prior_features,
                                           prior_shape, prior_targets, upsample)
-from fastmap_ros.runtime.house_prior import prior_probabilities
+from fastmap_ros.runtime.house_prior import HousePrior, prior_probabilities
 from fastmap_ros.runtime.inference import FastMap
 from model_fixtures import make_tiny_model
 from msg_adapters import GridInfo
@@ -87,6 +87,29 @@ def test_prior_probabilities_keep_the_input_geometry(prior_model):
         assert np.allclose(p, 1 / (1 + np.exp(-3.0)), atol=1e-5)
     chair = prior_probabilities(fm.prior, labels, (1,), 0.05)
     assert np.allclose(chair, 1 / (1 + np.exp(4.0)), atol=1e-5)
+
+
+def test_house_prior_runs_the_network_once_per_map(prior_model, monkeypatch):
+    """A map sent again, or the same map with another goal, reuses the kept result; a changed map
+    (or resolution) runs the network again and gives what prior_probabilities gives."""
+    fm = FastMap(prior_model, threads=1, backend='torch')
+    calls = []
+    module = fm.prior
+    hp = HousePrior(module)
+    forward = module.forward
+    monkeypatch.setattr(module, 'forward', lambda x: calls.append(1) or forward(x))
+    labels = np.full((40, 40), -1, np.int8)
+    labels[:10, :10] = 1
+    a = hp.probabilities(labels, (BED,), 0.05)
+    hp.probabilities(labels.copy(), (1,), 0.05)
+    assert len(calls) == 1
+    changed = labels.copy()
+    changed[20, 20] = 1
+    b = hp.probabilities(changed, (BED,), 0.05)
+    hp.probabilities(changed, (BED,), 0.1)
+    assert len(calls) == 3
+    assert np.array_equal(a, prior_probabilities(module, labels, (BED,), 0.05))
+    assert np.array_equal(b, prior_probabilities(module, changed, (BED,), 0.05))
 
 
 def test_completion_takes_the_prior_in_unobserved_cells_only(prior_model):

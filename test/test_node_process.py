@@ -346,6 +346,45 @@ def test_bad_maps_to_the_installed_node_log_a_line_and_warn(tmp_path, maps):
     assert code == 0 and 'Traceback' not in proc.output, proc.output
 
 
+def test_the_installed_node_says_when_it_cannot_keep_up(tmp_path, maps):
+    """Issue 23, item 8: the start-up line gives the rate of a 224 x 224 map with a goal on this CPU;
+    maps that come faster than the node completes them give a diagnostics WARN with both rates,
+    and the node is OK again once the stream slows down."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=chair')
+    client = Client(proc.domain, diagnostics=True)
+    try:
+        line = proc.wait_line('model ')
+        assert 'one 224 x 224 map with a goal takes' in line and 'maps/s' in line, line
+        big = np.kron(maps[-1], np.ones((6, 6), np.int8))  # 1344 x 1344: 36 windows a map, on any CPU slow
+        client.wait_connected(client.maps)
+        start = client.diag.mark()
+
+        def behind(a):
+            s = status_of(a)
+            return s is not None and s.level == DiagnosticStatus.WARN and 'cannot keep up' in s.message
+
+        deadline = time.monotonic() + TIMEOUT
+        stamp = 900
+        while not any(behind(a) for a in list(client.diag.msgs[start:])):  # 20 maps/s until the node says so
+            assert time.monotonic() < deadline, 'no diagnostics WARN while maps came faster than completed'
+            stamp += 1
+            client.maps.publish(label_grid(big, (stamp, 0)))
+            time.sleep(0.05)
+        s = status_of(client.diag.wait(behind, start))
+        values = diag_values(s)
+        assert float(values['max_rate_hz']) < float(values['input_rate_hz']), values
+        assert 'cannot keep up' in proc.wait_line('cannot keep up')
+        time.sleep(6.0)  # the stream stopped: one map now comes at a rate the node serves
+        start = client.diag.mark()
+        msg = label_grid(maps[3], (990, 0))
+        check_completion(client.publish_map(msg)['completed_map'], msg)
+        client.diag.wait(lambda a: status_of(a) is not None and status_of(a).level == DiagnosticStatus.OK, start)
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
 def _children(pid: int) -> list:
     """Pids of the running (not zombie) child processes of pid."""
     out = []

@@ -20,7 +20,7 @@ from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
 from fastmap_ros.model.layers import RESOLUTION_M
-from fastmap_ros.runtime.house_prior import prior_probabilities
+from fastmap_ros.runtime.house_prior import HousePrior
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.runtime.tiling import complete_map, complete_maps, model_grid_shape, WindowCache
 
@@ -156,6 +156,8 @@ class MapCompleter:
         self.max_cells = max_cells
         self.threshold = threshold
         self.window_cache = WindowCache() if reuse_windows else None
+        # the goal prior with the last map's result kept: a goal change or a map sent again is free
+        self.house_prior = HousePrior(self.model.prior) if self.model.prior is not None else None
         self.likelihood = likelihood
 
     @property
@@ -277,8 +279,7 @@ class MapCompleter:
         if goals and source != 'marginal':
             # the house-scale prior sees the whole map: unobserved cells take it (or its geometric
             # mean with the per-window marginal); observed cells keep what was seen
-            prior = prior_probabilities(self.model.prior, np.where(observed, input_labels, -1), goals,
-                                        info.resolution)
+            prior = self.house_prior.probabilities(np.where(observed, input_labels, -1), goals, info.resolution)
             likelihood = with_prior(source, prior, likelihood, observed)
         if goals and self.smoothing > 0:
             # spread the likelihood into unobserved space; observed cells keep their known value

@@ -28,6 +28,9 @@ from fastmap_ros import settings
 from fastmap_ros.worlds.paths import frontier_cells, geodesic, SQRT2
 
 FLOOR = 1  # label value of the floor layer (layer 0)
+# the area (m^2) within 0.5 m of one goal object, roughly: a chair's is about 2, a bed's about 7;
+# a region whose likelihood sums to this holds the goal with chance 1 - 1/e
+GOAL_AREA_M2 = 2.0
 
 
 @dataclass(frozen=True)
@@ -185,6 +188,21 @@ def _gain(unseen, unobserved, radius: int, stat: str) -> np.ndarray:
     return np.where(share > 1e-6, total / np.maximum(share, 1e-6), 0.0).astype(np.float32)
 
 
+def _region_gain(unseen, observed, front, parts, count, radius: int, resolution: float) -> np.ndarray:
+    """Each frontier cell's gain: the chance that the goal lies in the unobserved space behind its
+    frontier, i.e. among the unobserved cells within `radius` cells whose nearest frontier cell
+    belongs to it. The likelihood summed there (m^2 of expected goal surroundings) becomes a chance
+    as 1 - exp(-mass / GOAL_AREA_M2): a faint likelihood gives ~0 everywhere and a flat high one ~1
+    for every sizeable region, so both leave the choice to the path length (the nearest frontier)."""
+    far, (iy, ix) = ndimage.distance_transform_edt(~front, return_indices=True)
+    behind = ~observed & (far <= radius)
+    owner = parts[iy[behind], ix[behind]]
+    mass = np.bincount(owner, weights=unseen[behind], minlength=count + 1) * resolution ** 2
+    chance = 1.0 - np.exp(-mass / GOAL_AREA_M2)
+    chance[0] = 0.0
+    return chance[parts].astype(np.float32)
+
+
 def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weights) -> GoalPlan:
     """dist: path length (cells) from the robot (None: no robot); onward: from the most likely goal
     region (0: none)."""
@@ -194,7 +212,10 @@ def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weight
         return GoalPlan()
     radius = max(1, int(round(weights.radius_m / resolution)))
     unseen = np.where(observed, 0.0, likelihood).astype(np.float32)
-    gain = _gain(unseen, ~observed, radius, weights.gain_stat)
+    if weights.gain_stat == 'region':
+        gain = _region_gain(unseen, observed, front, parts, count, radius, resolution)
+    else:
+        gain = _gain(unseen, ~observed, radius, weights.gain_stat)
     dist_m = (dist if dist is not None else np.zeros(free.shape)) * resolution
     ys, xs = np.nonzero(front)
     onward_m = onward[ys, xs] * resolution

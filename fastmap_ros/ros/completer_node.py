@@ -29,6 +29,7 @@ import threading
 import time
 import traceback
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray, PoseStamped, PoseWithCovarianceStamped
@@ -45,7 +46,7 @@ from rclpy.task import Future
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from msg_adapters import fill_grid, labels_to_occupancy, MapFormatError
+from msg_adapters import fill_grid, GridInfo, labels_to_occupancy, MapFormatError
 
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb, percent_to_rgb
@@ -54,6 +55,7 @@ from fastmap_ros.completion.goal_pose import (cell_to_world, plan_for_result, Sc
                                               world_to_cell)
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
 from fastmap_ros.completion.layer_sets import LayerSets
+from fastmap_ros.completion.rate_monitor import RateMonitor
 from fastmap_ros.completion.topics import (COMPLETED_MAP, COMPLETED_OCCUPANCY, GOAL_STATUS, layer_topic_name,
                                            layer_topics, layers_description)
 
@@ -190,6 +192,29 @@ def make_executor(context=None) -> SingleThreadedExecutor:
     return SingleThreadedExecutor(context=context)
 
 
+def _hz(rate) -> str:
+    return 'n/a' if rate is None else f'{rate:.1f}'
+
+
+def warm_up(completer) -> float:
+    """ms of one 224 x 224 completion with a goal and its goal pose, as the node runs them, on a
+    half-seen room: the second of two rooms (the first pays one-off costs), each new to the caches.
+    A twin of the completer runs them, so the node's own caches start empty."""
+    twin = MapCompleter(completer.model, overlap=completer.overlap, smoothing=completer.smoothing,
+                        publish_layers=completer.publish_layers, max_cells=completer.max_cells,
+                        threshold=completer.threshold, reuse_windows=False, likelihood=completer.likelihood)
+    info = GridInfo(224, 224, 0.05, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map', (0, 0))
+    goals = (1,) if completer.num_layers > 2 else ()
+    for room in range(2):
+        labels = np.full((224, 224), -1, np.int8)
+        labels[40:184, 20 + 10 * room:112] = 1
+        labels[60:80, 60:90] = 2
+        t0 = time.perf_counter()
+        plan_for_result(twin.complete_labels(labels, info, goals), (3.0, 5.0))
+        ms = (time.perf_counter() - t0) * 1e3
+    return ms
+
+
 class StartupTimeout(TimeoutError):
     """The worker thread did not finish building the completer (loading the model) in time."""
 
@@ -281,12 +306,17 @@ class CompleterNode(LifecycleNode):
         p = {spec.name: spec.check(self.get_parameter(spec.name).value) for spec in settings.SETTINGS}
         model = self._model_arg
         self._owns_model = model is None
-        self.completer = self._start_worker(lambda: MapCompleter(
-            model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
-            use_context=p['context_decoder'], overlap=p['window_overlap'],
-            smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
-            max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], likelihood=p['goal_likelihood'],
-            background=True, on_backend=self._on_backend))
+
+        def build():
+            completer = MapCompleter(
+                model, model_path=p['model_path'] or None, threads=p['threads'], backend=p['backend'],
+                use_context=p['context_decoder'], overlap=p['window_overlap'],
+                smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
+                max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], likelihood=p['goal_likelihood'],
+                background=True, on_backend=self._on_backend)
+            self._warmup_ms = warm_up(completer)
+            return completer
+        self.completer = self._start_worker(build)
         self._set_up(p)
         self._configured = True
         self._go.set()
@@ -390,6 +420,7 @@ class CompleterNode(LifecycleNode):
         self._timings = {}
         self._latency_ms = float('nan')
         self._throttle = _Throttle()
+        self._rate = RateMonitor()
         self._goal_state = 'none'
 
         def pub(*args):
@@ -463,7 +494,9 @@ class CompleterNode(LifecycleNode):
             f'input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self.resolve_topic_name(self._goal_topic)} '
             f'(now {format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot_topic} '
-            f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}')
+            f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}; '
+            f'one 224 x 224 map with a goal takes {self._warmup_ms:.0f} ms here: up to '
+            f'{1e3 / self._warmup_ms:.1f} maps/s (larger maps take longer; diagnostics max_rate_hz)')
 
     def _on_backend(self, name):
         """The background preparation of the backend finished (called from its thread)."""
@@ -554,6 +587,7 @@ class CompleterNode(LifecycleNode):
 
     def _submit(self, job):
         with self._lock:
+            self._rate.arrived()
             if self._pending is not None and self._pending.fresh:
                 self._stats['maps_dropped'] += 1
             self._pending = job
@@ -710,6 +744,7 @@ class CompleterNode(LifecycleNode):
 
     def _complete(self, job, goals):
         """Complete one job and publish its outputs; -> output messages, or None on failure."""
+        t0 = time.monotonic()
         try:
             if job.kind == 'labels':
                 result = self.completer.complete_label_msg(job.payload, goals)
@@ -744,6 +779,8 @@ class CompleterNode(LifecycleNode):
         except Exception as e:  # the grids are out; report it and go on
             if not self._stop and self.context.ok():
                 self._report_error(job, e)
+        with self._lock:
+            self._rate.completed(time.monotonic() - t0)
         self.publish_diagnostics()
         return msgs
 
@@ -840,6 +877,8 @@ class CompleterNode(LifecycleNode):
                       'backend': self.completer.model.backend,
                       'decoder': self._decoder_name(),
                       'goal_likelihood': self.completer.likelihood_in_use,
+                      'input_rate_hz': _hz(self._rate.input_hz),
+                      'max_rate_hz': _hz(self._rate.capacity_hz),
                       'goal': format_goal(self._goals, self.layer_names),
                       'goal_state': self._goal_state,
                       'robot_pose_type': self._robot_type or 'none yet',
@@ -859,6 +898,12 @@ class CompleterNode(LifecycleNode):
             values['robot_pose_age_s'] = f'{(self.get_clock().now().nanoseconds - robot[3]) / 1e9:.1f}'
         with self._lock:
             level, message = self._level, self._message
+            behind, line = self._rate.behind, self._rate.describe()
+        if behind and level == DiagnosticStatus.OK:  # the input's own problems come first
+            level, message = DiagnosticStatus.WARN, line
+            count = self._throttle.ready('behind')
+            if count is not None:
+                self.get_logger().warning(line + _suppressed(count))
         status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_name()}',
                                   message=message, hardware_id='fastmap_ros',
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])

@@ -1,6 +1,10 @@
 """The goal prior (fastmap_ros.model.goal_prior) on a map of any size and resolution: resampled to
 the model's 5 cm cells, the whole map in one network call, and the probabilities returned in the
-input geometry. Several goals merge by the highest probability per cell."""
+input geometry. Several goals merge by the highest probability per cell. HousePrior keeps the last
+map's probabilities (all categories), so a map sent again or a new goal on the same map costs no
+network call."""
+import hashlib
+
 import numpy as np
 import torch
 
@@ -34,3 +38,24 @@ def prior_probabilities(module, labels: np.ndarray, goals, resolution: float) ->
     """float32 (H, W): category_probabilities of the most likely of `goals` (layer indices 1..15)."""
     p = category_probabilities(module, labels, resolution)
     return p[[int(g) - 1 for g in goals]].max(0)
+
+
+class HousePrior:
+    """The goal prior of a model with its last result kept: keyed by the label grid's bytes, shape
+    and resolution, the categories all computed at once (a goal change reuses them)."""
+
+    def __init__(self, module):
+        self.module = module
+        self._key, self._probs = None, None
+
+    def category_probabilities(self, labels: np.ndarray, resolution: float) -> np.ndarray:
+        labels = np.ascontiguousarray(labels, np.int8)
+        key = (labels.shape, float(resolution), hashlib.blake2b(labels.data, digest_size=16).digest())
+        if key != self._key:
+            self._probs = category_probabilities(self.module, labels, resolution)
+            self._key = key
+        return self._probs
+
+    def probabilities(self, labels: np.ndarray, goals, resolution: float) -> np.ndarray:
+        """As prior_probabilities, from the kept result where the map is the last one."""
+        return self.category_probabilities(labels, resolution)[[int(g) - 1 for g in goals]].max(0)

@@ -112,7 +112,8 @@ class FastMap:
 
     @property
     def num_params(self) -> int:
-        parts = (self.tokenizer, self.transformer) + ((self.context,) if self.context_active else ())
+        parts = ((self.tokenizer, self.transformer) + ((self.context,) if self.context_active else ())
+                 + ((self.prior,) if self.prior is not None else ()))
         return sum(p.numel() for m in parts for p in m.parameters())
 
     @property

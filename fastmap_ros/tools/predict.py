@@ -10,7 +10,7 @@ from msg_adapters import layers_to_labels
 from fastmap_ros import settings
 from fastmap_ros.completion.completer import goal_where_likely, with_prior
 from fastmap_ros.model.layers import NUM_LAYERS, RESOLUTION_M, WINDOW
-from fastmap_ros.runtime.house_prior import prior_probabilities
+from fastmap_ros.runtime.house_prior import HousePrior
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 
 
@@ -40,11 +40,12 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
         likelihood[s:s + batch] = g
     if model.prior is not None and likelihood_source != 'marginal' and conditional:
         # as MapCompleter does: the prior in unobserved cells, the goal drawn only where it is likely
+        house_prior = HousePrior(model.prior)
         for i, goal in enumerate(goals):
             if goal < 1:
                 continue
             labels = np.where(observed[i], layers_to_labels(layers[i].astype(np.float32)), -1)
-            prior = prior_probabilities(model.prior, labels, (int(goal),), RESOLUTION_M)
+            prior = house_prior.probabilities(labels, (int(goal),), RESOLUTION_M)
             likelihood[i] = with_prior(likelihood_source, prior, likelihood[i], observed[i])
             probs[i] = goal_where_likely(probs[i].astype(np.float32), likelihood[i], observed[i], (int(goal),),
                                          0.5)
