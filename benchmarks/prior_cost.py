@@ -37,13 +37,15 @@ def main(argv=None):
     print('|---|---|---|---|')
     for size in (224, 448):
         _, house, states = explore_sequence(0, size, size, steps=3)
-        labels = partial_labels(house, states[-1])
+        # two maps in turn, as a robot's map changes between calls: the prior's kept result
+        # (HousePrior) never answers, every call runs the network
+        maps = [partial_labels(house, states[-1]), partial_labels(house, states[-2])]
         info = GridInfo(size, size, 0.05, (0, 0, 0, 0, 0, 0, 1), 'map', (0, 0))
         best = {name: float('inf') for name in runs}
-        for _ in range(args.repeats):
+        for r in range(args.repeats):
             for name, c in runs.items():  # taking turns: a passing load weighs on both alike
                 t0 = time.perf_counter()
-                c.complete_labels(labels, info, (BED,))
+                c.complete_labels(maps[r % 2], info, (BED,))
                 best[name] = min(best[name], (time.perf_counter() - t0) * 1e3)
         print(f'| {size} x {size} | {best["marginal"]:.1f} | {best["prior"]:.1f} | '
               f'{best["prior"] / best["marginal"]:.2f} |')

@@ -111,8 +111,9 @@ SETTINGS = (
             'not used (an unstamped one: older than this since it arrived); 0 = never stale.',
             lo=0.0, hi=3600.0, runtime=True, node_only=True),
     Setting('goal_pose_min_change_m', 0.5,
-            'goal_pose is published again only when it moves more than this, or the goal or the goal '
-            'status (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate.',
+            'goal_pose is published again only when it moves more than this, the goal or the goal '
+            'status (seen / exploring / none) changes, or the robot stands within this distance of the '
+            'pose sent last (it has arrived), so a navigator is not pre-empted at the map rate.',
             lo=0.0, hi=100.0, runtime=True, node_only=True),
     Setting('occupancy_free_thresh', 0.25,
             'completed_occupancy: an unobserved, completed cell whose occupancy probability (1 - floor '
@@ -127,7 +128,7 @@ SETTINGS = (
             'goal_gain_radius_m is worth.', lo=0.0, hi=100.0, runtime=True),
     Setting('goal_gain_radius_m', 2.5,
             "Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells "
-            'within this distance (goal_gain_stat).', lo=0.05, hi=10.0, runtime=True),
+            'within this distance (goal_gain_stat).', lo=0.05, hi=30.0, runtime=True),
     Setting('goal_gain_stat', 'mean',
             "Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within "
             'goal_gain_radius_m: max (the highest), mean (their mean, less swayed by one likely cell) '

@@ -66,9 +66,10 @@
     # used (an unstamped one: older than this since it arrived); 0 = never stale. Range 0.0..3600.0.
     # Settable at runtime.
     robot_pose_timeout_s: 5.0
-    # goal_pose is published again only when it moves more than this, or the goal or the goal status
-    # (seen / exploring / none) changes, so a navigator is not pre-empted at the map rate. Range
-    # 0.0..100.0. Settable at runtime.
+    # goal_pose is published again only when it moves more than this, the goal or the goal status
+    # (seen / exploring / none) changes, or the robot stands within this distance of the pose sent
+    # last (it has arrived), so a navigator is not pre-empted at the map rate. Range 0.0..100.0.
+    # Settable at runtime.
     goal_pose_min_change_m: 0.5
     # completed_occupancy: an unobserved, completed cell whose occupancy probability (1 - floor
     # probability) is below this is free (0), as map_server's free_thresh. Range 0.0..1.0. Settable at
@@ -82,7 +83,7 @@
     # worth. Range 0.0..100.0. Settable at runtime.
     goal_gain_m: 20.0
     # Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells within
-    # this distance (goal_gain_stat). Range 0.05..10.0. Settable at runtime.
+    # this distance (goal_gain_stat). Range 0.05..30.0. Settable at runtime.
     goal_gain_radius_m: 2.5
     # Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within
     # goal_gain_radius_m: max (the highest), mean (their mean, less swayed by one likely cell) or

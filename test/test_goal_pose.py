@@ -1,10 +1,11 @@
 """fastmap_ros.completion.goal_pose on tiny hand-built maps whose answers are known."""
 import math
+from dataclasses import replace
 
 import numpy as np
 
-from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, plan_goal, ScoreWeights,
-                                              world_to_cell)
+from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, GOAL_AREA_M2, plan_goal,
+                                              pose_is_news, ScoreWeights, world_to_cell)
 from msg_adapters import GridInfo
 
 RES = 0.1
@@ -115,6 +116,73 @@ def test_mean_gain_prefers_likelihood_mass_to_one_likely_cell():
              for stat in ('max', 'mean')}
     assert plans['max'].pose.col == 15 and math.isclose(plans['max'].pose.gain, 0.9, abs_tol=1e-6)
     assert plans['mean'].pose.col == 44 and math.isclose(plans['mean'].pose.gain, 0.5, abs_tol=1e-6)
+
+
+def _room_behind_the_far_end():
+    """A corridor seen in cols 10..29 of row band 20..22; beyond its left end 10 unseen columns of
+    corridor, beyond its right end a large unseen room (rows 0..42, cols 30..69); robot nearer the left."""
+    labels = np.full((43, 70), WALL, np.int8)
+    labels[20:23, :30] = FLOOR
+    labels[:, 30:] = FLOOR
+    observed = np.zeros(labels.shape, bool)
+    observed[19:24, 10:30] = True
+    return observed, labels, (21, 14)
+
+
+def test_region_gain_weighs_the_likelihood_mass_behind_each_frontier():
+    """Same likelihood per cell on both sides: the highest likelihood near each end is the same, so
+    'max' takes the near end; the region gain sees a whole room behind the far end, against a short
+    corridor behind the near one."""
+    observed, labels, robot = _room_behind_the_far_end()
+    likelihood = np.where(~observed & (labels == FLOOR), 0.5, 0.0).astype(np.float32)
+    weights = ScoreWeights(gain_m=20.0, radius_m=10.0, goal_dist=0.0, min_frontier=1)
+    local = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot,
+                      replace(weights, radius_m=1.0, gain_stat='max'))
+    region = plan_goal(observed, labels, likelihood, [CHAIR], RES, robot, replace(weights, gain_stat='region'))
+    assert local.pose.col == 10
+    assert region.pose.col == 29
+    # the gain is a chance: 1 - exp(-mass / GOAL_AREA_M2) of the room's mass (0.5 a cell, 0.01 m^2 a cell)
+    room = region.pose.gain
+    assert 0.9 < room < 1.0
+    near = next(c for c in region.candidates if c.col == 10)
+    behind = (~observed & (labels == FLOOR))[:, :10].sum()  # the unseen corridor left of the near end
+    assert math.isclose(near.gain, 1 - math.exp(-0.5 * behind * RES ** 2 / GOAL_AREA_M2), rel_tol=1e-5)
+
+
+def test_region_gain_of_a_flat_likelihood_over_sizeable_regions_gives_the_nearest_frontier():
+    labels = np.full((60, 80), FLOOR, np.int8)  # unseen space of 6 m x 2 m at each end
+    observed = np.zeros(labels.shape, bool)
+    observed[:, 20:60] = True
+    for value in (0.0, 0.002, 0.5, 1.0):  # nothing, faint, or the same everywhere
+        flat = np.full(labels.shape, value, np.float32)
+        pose = plan_goal(observed, labels, flat, [CHAIR], RES, (30, 30),
+                         ScoreWeights(gain_m=20.0, radius_m=10.0, gain_stat='region')).pose
+        assert pose.col == 20, value
+
+
+def test_a_goal_pose_goes_out_again_when_it_moved_or_the_robot_arrived():
+    sent = ((CHAIR,), 'exploring', 2.0, 3.0)
+    assert pose_is_news(None, (CHAIR,), 'exploring', (2.0, 3.0), None, 0.5)
+    assert pose_is_news(sent, (CHAIR + 1,), 'exploring', (2.0, 3.0), None, 0.5)  # another goal
+    assert pose_is_news(sent, (CHAIR,), 'seen', (2.0, 3.0), None, 0.5)  # another state
+    assert pose_is_news(sent, (CHAIR,), 'exploring', (2.6, 3.0), (0.0, 0.0), 0.5)  # moved 0.6 m
+    # moved 0.3 m while the robot is still on its way: held back
+    assert not pose_is_news(sent, (CHAIR,), 'exploring', (2.3, 3.0), (0.0, 0.0), 0.5)
+    assert not pose_is_news(sent, (CHAIR,), 'exploring', (2.3, 3.0), None, 0.5)
+    # ... once the robot stands at the pose sent last, the next one goes out, however near
+    assert pose_is_news(sent, (CHAIR,), 'exploring', (2.3, 3.0), (2.1, 3.1), 0.5)
+    # the same pose again, robot there: nothing new to send
+    assert not pose_is_news(sent, (CHAIR,), 'exploring', (2.0, 3.0), (2.0, 3.0), 0.5)
+
+
+def test_seen_goal_at_exactly_the_approach_distance_with_a_float32_resolution():
+    """A resolution that came through an OccupancyGrid (float32) keeps the cells at approach_m."""
+    labels = np.full((1, 30), FLOOR, np.int8)
+    labels[0, 20] = 1 + CHAIR
+    observed = np.ones(labels.shape, bool)
+    res = float(np.float32(0.05))  # 0.05000000074505806
+    pose = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], res, robot=(0, 0)).pose
+    assert pose.col == 10  # 10 cells = 0.5 m before the chair, not 11
 
 
 def test_no_free_path_no_goal_and_no_frontier():

@@ -43,3 +43,19 @@ def test_setting_check_names_the_setting():
         settings.BY_NAME['likelihood_smoothing'].check(21.0)
     with pytest.raises(ValueError, match='input_durability must be one of'):
         settings.BY_NAME['input_durability'].check('latched')
+
+
+def test_the_installed_package_finds_its_params(tmp_path):
+    """Outside the source tree (an installed package, run from elsewhere), the params/ files come
+    from share/fastmap_ros/params: the dataset tools (navbench, eval, states) read splits.yaml there."""
+    import subprocess
+    import sys
+    env = {k: v for k, v in __import__('os').environ.items() if k != 'PYTHONPATH'}
+    code = ('from fastmap_ros.model.config import PARAMS_DIR; import os, fastmap_ros; '
+            'print(PARAMS_DIR); print(os.path.dirname(fastmap_ros.__file__)); '
+            'print(os.path.isfile(os.path.join(PARAMS_DIR, "splits.yaml")))')
+    out = subprocess.run([sys.executable, '-c', code], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=120, check=True).stdout.split('\n')
+    params, package, found = out[:3]
+    assert package != str(ROOT / 'fastmap_ros'), 'the test needs the installed package, not the source tree'
+    assert params.endswith(str(Path('share') / 'fastmap_ros' / 'params')) and found == 'True', out

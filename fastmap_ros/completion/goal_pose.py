@@ -121,7 +121,8 @@ def _nearest_in(mask: np.ndarray, cell, radius: int, weights=None):
 def _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights):
     """The pose next to an observed goal cell, or None when no free cell is near one."""
     to_goal = geodesic(free | goal_cells, goal_cells) * resolution  # path length from the goal, not across walls
-    near = free & (to_goal <= max(weights.approach_m, resolution * SQRT2))
+    # 1e-6: a resolution that travelled as float32 (0.05000000074505806) keeps the cells at approach_m
+    near = free & (to_goal <= max(weights.approach_m, resolution * SQRT2) + 1e-6)
     near_seen = near & observed
     for cells in (near_seen, near):  # observed free cells first
         if not cells.any():
@@ -244,6 +245,21 @@ def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weight
         yaw = _heading(cell, target) if target is not None else 0.0
         candidates.append(Candidate(cell[0], cell[1], yaw, float(s[i]), float(gain[cell]), float(dist_m[cell])))
     return GoalPlan(candidates[0], candidates)
+
+
+def pose_is_news(sent, goals, state: str, xy, robot_xy, min_change_m: float) -> bool:
+    """Whether a goal pose goes out again (the node's hysteresis, so a navigator is not pre-empted at
+    the map rate). sent: (goals, state, x, y) of the pose sent last, or None. Yes when nothing was
+    sent, the goal or the state changed, the pose moved more than min_change_m, or the robot
+    (robot_xy, None: unknown) stands within min_change_m of the pose sent last and the pose moved at
+    all: the navigator has arrived there and would otherwise stay idle."""
+    if sent is None or tuple(sent[0]) != tuple(goals) or sent[1] != state:
+        return True
+    moved = math.hypot(xy[0] - sent[2], xy[1] - sent[3])
+    if moved > min_change_m:
+        return True
+    arrived = robot_xy is not None and math.hypot(robot_xy[0] - sent[2], robot_xy[1] - sent[3]) <= min_change_m
+    return arrived and moved > 1e-3
 
 
 def _origin_yaw(origin) -> float:

@@ -1,10 +1,27 @@
 """Model and training configuration, read from the YAML files in params/."""
 import copy
 import os
+import sys
 
 import yaml
 
-PARAMS_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), 'params')
+
+
+def _params_dir() -> str:
+    """params/ of the source tree, else the installed share/fastmap_ros/params (setup.py's data_files),
+    under this interpreter's prefix or an AMENT_PREFIX_PATH entry."""
+    source = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))), 'params')
+    if os.path.isdir(source):
+        return source
+    prefixes = [sys.prefix] + [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    for prefix in prefixes:
+        installed = os.path.join(prefix, 'share', 'fastmap_ros', 'params')
+        if os.path.isdir(installed):
+            return installed
+    return source
+
+
+PARAMS_DIR = _params_dir()
 
 DEFAULTS = {
     'name': 'fastmap',

@@ -51,8 +51,8 @@ from msg_adapters import fill_grid, GridInfo, labels_to_occupancy, MapFormatErro
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb, percent_to_rgb
 from fastmap_ros.completion.completer import MapCompleter
-from fastmap_ros.completion.goal_pose import (cell_to_world, plan_for_result, ScoreWeights, SETTING_FIELDS,
-                                              world_to_cell)
+from fastmap_ros.completion.goal_pose import (cell_to_world, plan_for_result, pose_is_news, ScoreWeights,
+                                              SETTING_FIELDS, world_to_cell)
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
 from fastmap_ros.completion.layer_sets import LayerSets
 from fastmap_ros.completion.rate_monitor import RateMonitor
@@ -803,9 +803,9 @@ class CompleterNode(LifecycleNode):
             result.timings['images_ms'] = (time.perf_counter() - t0) * 1e3
 
     def _publish_goal(self, result, header):
-        """frontiers with each completion that has a goal; goal_pose only when it moved more than
-        goal_pose_min_change_m or the goal or the state changed (a navigator given every pose would
-        restart at the map rate); goal_status (JSON) with each completion."""
+        """frontiers with each completion that has a goal; goal_pose when goal_pose.pose_is_news says
+        so (moved more than goal_pose_min_change_m, the goal or the state changed, or the robot has
+        reached the pose sent last); goal_status (JSON) with each completion."""
         with self._lock:
             weights, min_change = self._weights, self._pose_min_change_m
         status = {'state': 'none', 'goal': format_goal(result.goals, self.layer_names)}
@@ -823,9 +823,7 @@ class CompleterNode(LifecycleNode):
                               gain=round(plan.pose.gain, 3),
                               distance_m=round(plan.pose.distance_m, 3) if math.isfinite(plan.pose.distance_m)
                               else None)
-                sent = self._sent_goal
-                send = (sent is None or sent[:2] != (result.goals, state)
-                        or math.hypot(x - sent[2], y - sent[3]) > min_change)
+                send = pose_is_news(self._sent_goal, result.goals, state, (x, y), robot, min_change)
                 if send:
                     self._guidance['goal_pose'].publish(PoseStamped(header=header, pose=pose))
                     self._sent_goal = (result.goals, state, x, y)
