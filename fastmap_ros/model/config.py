@@ -6,7 +6,6 @@ import sys
 import yaml
 
 
-
 def _params_dir() -> str:
     """params/ of the source tree, else the installed share/fastmap_ros/params (setup.py's data_files),
     under this interpreter's prefix or an AMENT_PREFIX_PATH entry."""
