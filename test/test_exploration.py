@@ -64,3 +64,9 @@ def test_states_command_writes_each_floor_once(tmp_path, monkeypatch, capsys):
     stamp = path.stat().st_mtime_ns
     assert explore_states.main(argv) == 0
     assert '0 floors written, 1 already there' in capsys.readouterr().out and path.stat().st_mtime_ns == stamp
+    # another seed: a file of its own beside the first, and both are the floor's states
+    assert explore_states.main(argv + ['--seed', '2']) == 0
+    more = tmp_path / 'gibson' / 'train' / 'two_rooms.seed2.npz'
+    assert more.exists() and path.stat().st_mtime_ns == stamp
+    (tmp_path / 'gibson' / 'train' / 'two_rooms_x.seed1.npz').write_bytes(b'')  # another floor's name
+    assert explore_states.floor_state_paths(str(tmp_path), 'gibson', 'train', 'two_rooms') == [str(path), str(more)]

@@ -7,7 +7,8 @@ One file per floor, OUT/<dataset>/<split>/<floor>.npz: `observed` (states, ceil(
 the packed observed masks (np.packbits of the (H, W) mask), `coverage` (states,) float32, `shape`
 (H, W). A floor whose file exists is skipped, so an interrupted run resumes where it stopped. The
 states of floor k, trajectory t come from numpy's default_rng([seed, crc32(floor), t]): the same
-seed gives the same files. Trajectories alternate between the two policies of
+seed gives the same files; another seed writes <floor>.seed<N>.npz beside them (more states of the
+same floors, which training reads too). Trajectories alternate between the two policies of
 fastmap_ros.worlds.exploration, 'nearest' first.
 """
 import argparse
@@ -47,8 +48,19 @@ def load_floor_states(path: str):
         return bits.reshape(-1, H, W), z['coverage'].copy()
 
 
-def state_path(out: str, dataset: str, split: str, floor: str) -> str:
-    return os.path.join(out, dataset, split, f'{floor}.npz')
+def state_path(out: str, dataset: str, split: str, floor: str, seed: int = 0) -> str:
+    """A floor's file; another seed's states go to a file of their own beside it (<floor>.seed<N>.npz)."""
+    return os.path.join(out, dataset, split, f'{floor}.npz' if seed == 0 else f'{floor}.seed{seed}.npz')
+
+
+def floor_state_paths(out: str, dataset: str, split: str, floor: str) -> list:
+    """Every file of a floor's states that exists: seed 0's, then the other seeds' in order."""
+    first = state_path(out, dataset, split, floor)
+    folder = os.path.dirname(first)
+    more = sorted((f for f in os.listdir(folder) if f.startswith(f'{floor}.seed') and f.endswith('.npz')
+                   and f[len(floor) + 5:-4].isdigit()), key=lambda f: int(f[len(floor) + 5:-4])) \
+        if os.path.isdir(folder) else []
+    return ([first] if os.path.exists(first) else []) + [os.path.join(folder, f) for f in more]
 
 
 def main(argv=None):
@@ -68,7 +80,7 @@ def main(argv=None):
     s = ExploreSettings(budget_m=args.budget_m)
     made = 0
     for name, layers in tqdm(floors.items(), desc=f'{args.dataset} {args.split}', unit='floor'):
-        path = state_path(args.out, args.dataset, args.split, name)
+        path = state_path(args.out, args.dataset, args.split, name, args.seed)
         if os.path.exists(path):
             continue
         arrays = floor_states(World(name, layers), args.trajectories, args.seed, s)

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 
 from fastmap_ros.model.goal_prior import build_goal_prior, GoalPriorConfig, prior_features, prior_targets
 from fastmap_ros.runtime.house_prior import category_probabilities
-from fastmap_ros.training.explore_states import load_floor_states, OUT as STATES
+from fastmap_ros.training.explore_states import floor_state_paths, load_floor_states, OUT as STATES
 from fastmap_ros.training.goal_auc import near_goal_auc
 from fastmap_ros.training.splits import split_floors
 from fastmap_ros.worlds.robot import World
@@ -56,12 +56,11 @@ class StateSet:
         floors = split_floors(dataset, split)
         self.worlds, self.targets, self.home, self.observed, self.coverage, self.index = [], [], [], [], [], []
         for name, layers in floors.items():
-            path = os.path.join(states_dir, dataset, split, f'{name}.npz')
-            if not os.path.exists(path):
+            files = [load_floor_states(p) for p in floor_state_paths(states_dir, dataset, split, name)]
+            if not sum(len(f[0]) for f in files):
                 continue
-            obs, cov = load_floor_states(path)
-            if not len(obs):
-                continue
+            obs = np.concatenate([f[0] for f in files])
+            cov = np.concatenate([f[1] for f in files])
             w = World(name, layers)
             k = len(self.worlds)
             self.worlds.append(w)
