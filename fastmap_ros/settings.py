@@ -123,13 +123,13 @@ SETTINGS = (
             'completed_occupancy: above this occupancy probability a completed cell is occupied (100); '
             'between the two thresholds unknown (-1), as map_server\'s occupied_thresh.',
             lo=0.0, hi=1.0, runtime=True, node_only=True),
-    Setting('goal_gain_m', 20.0,
+    Setting('goal_gain_m', 15.0,
             'Goal pose score: metres of path that a frontier with a certain goal within '
             'goal_gain_radius_m is worth.', lo=0.0, hi=100.0, runtime=True),
-    Setting('goal_gain_radius_m', 2.5,
+    Setting('goal_gain_radius_m', 10.0,
             "Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells "
             'within this distance (goal_gain_stat).', lo=0.05, hi=30.0, runtime=True),
-    Setting('goal_gain_stat', 'mean',
+    Setting('goal_gain_stat', 'region',
             "Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within "
             'goal_gain_radius_m: max (the highest), mean (their mean, less swayed by one likely cell) '
             'or region (the chance that the goal lies in the unobserved space behind the frontier: the '

@@ -81,16 +81,16 @@
     occupancy_occupied_thresh: 0.65
     # Goal pose score: metres of path that a frontier with a certain goal within goal_gain_radius_m is
     # worth. Range 0.0..100.0. Settable at runtime.
-    goal_gain_m: 20.0
+    goal_gain_m: 15.0
     # Goal pose score: a frontier's gain comes from the goal likelihood of the unobserved cells within
     # this distance (goal_gain_stat). Range 0.05..30.0. Settable at runtime.
-    goal_gain_radius_m: 2.5
+    goal_gain_radius_m: 10.0
     # Goal pose score: a frontier's gain from the goal likelihood of the unobserved cells within
     # goal_gain_radius_m: max (the highest), mean (their mean, less swayed by one likely cell) or
     # region (the chance that the goal lies in the unobserved space behind the frontier: the
     # likelihood summed over the cells nearer to it than to any other frontier). One of: max, mean,
     # region. Settable at runtime.
-    goal_gain_stat: "mean"
+    goal_gain_stat: "region"
     # Goal pose score: weight of the path length (over known and predicted free cells) from a frontier
     # on to the most likely goal region, against the path from the robot (weight 1). Range 0.0..10.0.
     # Settable at runtime.

@@ -90,7 +90,7 @@ def corridor(left_gain, right_gain, robot_col, length=60):
     likelihood[:, :15] = left_gain
     likelihood[:, 45:] = right_gain
     return plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(1, robot_col),
-                     weights=ScoreWeights(gain_m=5.0, radius_m=1.0, goal_dist=0.0, min_frontier=1))
+                     weights=ScoreWeights(gain_m=5.0, radius_m=1.0, goal_dist=0.0, min_frontier=1, gain_stat='mean'))
 
 
 def test_ranking_prefers_a_near_high_gain_frontier_over_a_far_one():
