@@ -31,11 +31,10 @@ episodes: the reference row). --compare also plans every node decision in this p
 `fastmap` policy does (MapCompleter on torch, whole map) and says how often the node's own plan
 (goal_status x, y, before the hysteresis) lands on the same cell.
 
-With the node's default goal_pose_min_change_m (0.5 m) a robot that has reached its goal pose
-often gets no new one: the next plan lies within 0.5 m of the pose it stands on, so the node holds
-it back, the robot does not move and the episode ends stuck (2 of 5 ProcTHOR val episodes, 5 of 5
-Gibson val ones when written); `--node-param goal_pose_min_change_m:=0.0` shows the node's plans
-without that effect (they then match navbench's fastmap row).
+The node sends a held-back pose once the robot stands within goal_pose_min_change_m of the pose
+it sent last (goal_pose.pose_is_news). Before that rule a robot that had reached its goal pose often
+got no new one (the next plan lay within 0.5 m of the pose it stood on) and its episode ended stuck:
+5 of 5 Gibson val episodes and 2 of 5 ProcTHOR val ones, when this script was written.
 """
 import argparse
 import fcntl
