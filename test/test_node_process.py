@@ -319,6 +319,13 @@ def _warns(s, count) -> bool:
             and int(diag_values(s)['bad_inputs']) >= count)
 
 
+def completes_and_is_ok(client, msg):
+    """msg is completed, and the node's diagnostics say OK after it."""
+    start = client.diag.mark()
+    check_completion(client.publish_map(msg)['completed_map'], msg)
+    client.diag.wait(lambda a: status_of(a) is not None and status_of(a).level == DiagnosticStatus.OK, start)
+
+
 def test_bad_maps_to_the_installed_node_log_a_line_and_warn(tmp_path, maps):
     """README, Behaviour: a short map (data length) and one with labels out of -1..16 each give a
     log line naming the problem and a diagnostics WARN; the node then completes a good map."""
@@ -336,10 +343,7 @@ def test_bad_maps_to_the_installed_node_log_a_line_and_warn(tmp_path, maps):
             line = proc.wait_line(f'stamp {stamp_of(bad)}')
             assert 'WARN' in line and 'dropped a bad input map' in line, line
             assert all(w in line for w in words) and all(w in s.message for w in words), (line, s.message)
-        start = client.diag.mark()
-        msg = label_grid(maps[3], (73, 0))
-        check_completion(client.publish_map(msg)['completed_map'], msg)
-        client.diag.wait(lambda a: status_of(a) is not None and status_of(a).level == DiagnosticStatus.OK, start)
+        completes_and_is_ok(client, label_grid(maps[3], (73, 0)))
     finally:
         client.close()
         code = proc.stop()
@@ -375,10 +379,7 @@ def test_the_installed_node_says_when_it_cannot_keep_up(tmp_path, maps):
         assert float(values['max_rate_hz']) < float(values['input_rate_hz']), values
         assert 'cannot keep up' in proc.wait_line('cannot keep up')
         time.sleep(6.0)  # the stream stopped: one map now comes at a rate the node serves
-        start = client.diag.mark()
-        msg = label_grid(maps[3], (990, 0))
-        check_completion(client.publish_map(msg)['completed_map'], msg)
-        client.diag.wait(lambda a: status_of(a) is not None and status_of(a).level == DiagnosticStatus.OK, start)
+        completes_and_is_ok(client, label_grid(maps[3], (990, 0)))
     finally:
         client.close()
         code = proc.stop()
