@@ -196,23 +196,27 @@ def _hz(rate) -> str:
     return 'n/a' if rate is None else f'{rate:.1f}'
 
 
-def warm_up(completer) -> float:
-    """ms of one 224 x 224 completion with a goal and its goal pose, as the node runs them, on a
-    half-seen room: the second of two rooms (the first pays one-off costs), each new to the caches.
-    A twin of the completer runs them, so the node's own caches start empty."""
+def warm_up(completer):
+    """(side, ms) of one side x side completion with a goal and its goal pose, as the node runs them,
+    on a half-seen room: the second of two rooms (the first pays one-off costs), each new to the
+    caches; side is 224 cells, or less where max_cells allows no more. A twin of the completer runs
+    them, so the node's own caches start empty. None where it could not run (a warning says why)."""
+    side = min(224, math.isqrt(int(completer.max_cells)))
+    if side < 16:
+        return None
     twin = MapCompleter(completer.model, overlap=completer.overlap, smoothing=completer.smoothing,
                         publish_layers=completer.publish_layers, max_cells=completer.max_cells,
                         threshold=completer.threshold, reuse_windows=False, likelihood=completer.likelihood)
-    info = GridInfo(224, 224, 0.05, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map', (0, 0))
+    info = GridInfo(side, side, 0.05, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map', (0, 0))
     goals = (1,) if completer.num_layers > 2 else ()
     for room in range(2):
-        labels = np.full((224, 224), -1, np.int8)
-        labels[40:184, 20 + 10 * room:112] = 1
-        labels[60:80, 60:90] = 2
+        labels = np.full((side, side), -1, np.int8)
+        labels[side // 6:side * 5 // 6, side // 10 + room:side // 2] = 1
+        labels[side // 4:side // 3, side // 4:side * 2 // 5] = 2
         t0 = time.perf_counter()
-        plan_for_result(twin.complete_labels(labels, info, goals), (3.0, 5.0))
+        plan_for_result(twin.complete_labels(labels, info, goals), (0.1 * side * 0.05, 0.2 * side * 0.05))
         ms = (time.perf_counter() - t0) * 1e3
-    return ms
+    return side, ms
 
 
 class StartupTimeout(TimeoutError):
@@ -314,7 +318,7 @@ class CompleterNode(LifecycleNode):
                 smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
                 max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], likelihood=p['goal_likelihood'],
                 background=True, on_backend=self._on_backend)
-            self._warmup_ms = warm_up(completer)
+            self._warmup = warm_up(completer)
             return completer
         self.completer = self._start_worker(build)
         self._set_up(p)
@@ -494,9 +498,14 @@ class CompleterNode(LifecycleNode):
             f'input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self.resolve_topic_name(self._goal_topic)} '
             f'(now {format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot_topic} '
-            f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}; '
-            f'one 224 x 224 map with a goal takes {self._warmup_ms:.0f} ms here: up to '
-            f'{1e3 / self._warmup_ms:.1f} maps/s (larger maps take longer; diagnostics max_rate_hz)')
+            f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}; {self._warmup_text()}')
+
+    def _warmup_text(self) -> str:
+        if self._warmup is None:
+            return 'no warm-up map (max_cells is below 256)'
+        side, ms = self._warmup
+        return (f'one {side} x {side} map with a goal takes {ms:.0f} ms here: up to {1e3 / ms:.1f} maps/s '
+                f'(larger maps take longer; diagnostics max_rate_hz)')
 
     def _on_backend(self, name):
         """The background preparation of the backend finished (called from its thread)."""
