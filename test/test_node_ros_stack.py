@@ -66,11 +66,20 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
             assert stamp_of(client.call().map) == stamp_of(sent[ns])
             assert client.set_parameters(f'{ns}/completer', window_overlap=0.5)[0].successful
         user = clients['r1'].node
+        # discovery is asynchronous: r1's client may learn of r2's endpoints a little later
+        counts = {}
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline:
+            counts = {'r1': user.count_publishers('/r1/fastmap/completed_map'),
+                      'r2': user.count_publishers('/r2/fastmap/completed_map'),
+                      'diagnostics': user.count_publishers('/diagnostics')}
+            if counts['r1'] == 1 and counts['r2'] == 1 and counts['diagnostics'] >= 2:
+                break
+            time.sleep(0.2)
+        assert counts['r1'] == 1 and counts['r2'] == 1, counts
+        assert counts['diagnostics'] >= 2, counts  # stays absolute, as nav2's diagnostics
         assert user.count_publishers('/fastmap/completed_map') == 0
-        assert user.count_publishers('/r1/fastmap/completed_map') == 1
-        assert user.count_publishers('/r2/fastmap/completed_map') == 1
         assert user.count_subscribers('/fastmap/semantic_map') == 0
-        assert user.count_publishers('/diagnostics') >= 2  # stays absolute, as nav2's diagnostics
     finally:
         for client in clients.values():
             client.close()
