@@ -200,7 +200,7 @@ def warm_up(completer):
     """(side, ms) of one side x side completion with a goal and its goal pose, as the node runs them,
     on a half-seen room: the second of two rooms (the first pays one-off costs), each new to the
     caches; side is 224 cells, or less where max_cells allows no more. A twin of the completer runs
-    them, so the node's own caches start empty. None where it could not run (a warning says why)."""
+    them, so the node's own caches start empty. None where max_cells allows no 16 x 16 map."""
     side = min(224, math.isqrt(int(completer.max_cells)))
     if side < 16:
         return None
