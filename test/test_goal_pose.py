@@ -239,3 +239,71 @@ def test_a_flat_or_faint_likelihood_gives_the_nearest_frontier_as_fbe_does():
     sure = np.zeros(labels.shape, np.float32)
     sure[:, 60:] = 0.9
     assert plan_goal(observed, labels, sure, [CHAIR], RES, robot).pose.col == 59
+
+
+def test_only_small_frontiers_left_are_still_driven_to():
+    """A frontier below min_frontier cells is ignored while bigger ones exist, and is the pose when
+    it is all that is left (not "nowhere to go" with unseen space in reach)."""
+    labels = np.full((20, 20), FLOOR, np.int8)
+    observed = np.ones(labels.shape, bool)
+    observed[10, 15] = False  # one unobserved cell: a frontier of its four neighbours' free cells
+    plan = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2))
+    assert plan.pose is not None and not plan.goal_seen
+    assert abs(plan.pose.row - 10) + abs(plan.pose.col - 15) == 1 and plan.pose.col == 14  # the near side
+    observed[2:5, 0] = False  # a bigger frontier round it (rows 1-5, cols 0-1), farther from the robot
+    bigger = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2)).pose
+    assert bigger.col <= 1 and 1 <= bigger.row <= 5
+
+
+def couch_before_the_wall(hidden_label=UNKNOWN):
+    """20 x 20 room, everything observed but the strip (rows 8-12, col 18) between a couch (label of
+    layer 2, cols 16-17, wrapping round the strip's ends) and the right wall: rays stop at the
+    couch, so the strip stays unseen."""
+    labels = np.full((20, 20), FLOOR, np.int8)
+    labels[:, 19] = WALL
+    labels[7:14, 16:18] = labels[7, 18] = labels[13, 18] = 1 + 2  # the couch wraps round the strip's ends
+    observed = np.ones(labels.shape, bool)
+    observed[8:13, 18] = False
+    labels[8:13, 18] = FLOOR if hidden_label == UNKNOWN else hidden_label
+    return observed, labels
+
+
+def test_with_no_frontier_left_the_robot_looks_behind_furniture():
+    """No frontier (the unseen strip touches no observed free cell): the pose is the reachable cell
+    nearest to the space behind the couch, within 2 approach_m of it, facing it; behind a wall
+    there is nothing to look at."""
+    observed, labels = couch_before_the_wall()
+    free = labels == FLOOR
+    assert not (frontier_cells(observed, free & observed)[:, :18]).any()
+    plan = plan_goal(observed, np.where(observed, labels, UNKNOWN), np.zeros(labels.shape), [CHAIR], RES,
+                     robot=(10, 2))
+    pose = plan.pose
+    assert pose is not None and not plan.goal_seen
+    assert observed[pose.row, pose.col] and labels[pose.row, pose.col] == FLOOR
+    assert math.hypot(pose.row - 10, pose.col - 18) * RES <= 1.0 + 1e-6 and pose.col == 15
+    assert abs(pose.yaw) < 0.6  # facing +col, towards the strip
+    # a likelier part of the hidden strip pulls the pose towards it
+    likelihood = np.zeros(labels.shape, np.float32)
+    likelihood[12, 18] = 0.9
+    toward = plan_goal(observed, np.where(observed, labels, UNKNOWN), likelihood, [CHAIR], RES, robot=(10, 2)).pose
+    assert toward.row >= 11
+    # the same strip behind a wall block instead of a couch: no pose
+    walled = labels.copy()
+    walled[walled == 1 + 2] = WALL
+    assert plan_goal(observed, np.where(observed, walled, UNKNOWN), np.zeros(labels.shape), [CHAIR], RES,
+                     robot=(10, 2)).pose is None
+
+
+def test_a_seen_goal_behind_furniture_gets_the_nearest_reachable_cell():
+    """A chair seen behind a table row (no free cell within approach_m of it by path): the pose is
+    the reachable cell nearest to it, within 2 approach_m, with the plan marked goal_seen."""
+    labels = np.full((20, 20), FLOOR, np.int8)
+    labels[:, 19] = WALL
+    labels[6:15, 14:18] = 1 + 3  # a table row four cells deep, against ...
+    labels[10, 18] = 1 + CHAIR  # ... the chair between it and the wall
+    labels[6:15, 18] = np.where(np.arange(6, 15) == 10, 1 + CHAIR, 1 + 3)
+    observed = np.ones(labels.shape, bool)
+    plan = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2))
+    assert plan.goal_seen and plan.pose is not None
+    assert (plan.pose.row, plan.pose.col) == (10, 13)  # 0.5 m from the chair in a straight line
+    assert abs(plan.pose.yaw) < 0.2

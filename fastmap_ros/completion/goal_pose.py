@@ -9,12 +9,18 @@ towards +row) facing the expected goal.
 - A goal cell already observed: the pose is a free observed cell within approach_m (by path) of it,
   the nearest by path from the robot when its cell is given (else the nearest to the goal), facing it.
 - Else frontiers: observed free cells next to unobserved ones, grouped 8-connected. Each frontier
-  cell's gain is the highest likelihood among unobserved cells within radius_m; its score is
-  gain_m * gain - path length in metres (shortest 8-connected path over free cells from the robot).
+  cell's gain (gain_stat) is the chance that the goal lies in the unobserved space behind its
+  frontier ('region', the default), or the highest ('max') or mean ('mean') likelihood of the
+  unobserved cells within radius_m; its score is gain_m * gain - path length in metres (shortest
+  8-connected path over free cells from the robot).
   A frontier's candidate is its best-scoring cell; candidates are ranked by score.
 - Without a robot cell the path lengths are measured from the most likely goal region (the
   unobserved cells at half the peak likelihood or more around the peak): the pose is that region's
   reachable border.
+- Last resorts, before "nowhere to go": a seen goal with no free cell within approach_m of it by path
+  gets the reachable cell nearest to it (within 2 approach_m); with no frontier of min_frontier
+  cells, the smaller frontiers; with none at all, the reachable cell next to unseen space behind
+  objects (where a goal can hide from every ray), the likeliest first.
 
 The node (fastmap_ros.ros) and `python -m fastmap_ros navbench` both plan through plan_goal().
 """
@@ -168,12 +174,55 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     goal_cells = observed & np.isin(labels, [1 + g for g in goals])
     if goal_cells.any():
         pose = _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights)
+        if pose is None:  # no free cell within approach_m of it by path: as near to it as the robot gets
+            pose = _closer_look(goal_cells.astype(np.float32), free, dist, resolution, weights)
         if pose is not None:
             return GoalPlan(pose, [pose], goal_seen=True)
     region = likely_region(likelihood, observed) if weights.goal_dist > 0 or robot is None else None
     onward = geodesic(free | region, region) if region is not None else np.zeros(free.shape)
-    return _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
+    plan = _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
                            resolution, weights)
+    if plan.pose is None and weights.min_frontier > 1:  # only small frontiers are left: those then
+        plan = _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
+                               resolution, replace(weights, min_frontier=1))
+    if plan.pose is None and robot is not None:  # no frontier: look behind the furniture
+        pose = _closer_look(_hidden_by_objects(observed, labels, likelihood), free, dist, resolution, weights)
+        if pose is not None:
+            plan = GoalPlan(pose, [pose])
+    return plan
+
+
+def _hidden_by_objects(observed, labels, likelihood) -> np.ndarray:
+    """The unobserved cells next to (8-connected) an observed object cell, the space a robot's rays
+    cannot reach past furniture, each weighted by its goal likelihood (a floor of 1e-3, so that
+    an uninformative likelihood still leaves them to the path length); 0 elsewhere."""
+    objects = observed & (labels > FLOOR)
+    hidden = ~observed & ndimage.binary_dilation(objects, np.ones((3, 3), bool))
+    return np.where(hidden, np.maximum(likelihood, 1e-3), 0.0).astype(np.float32)
+
+
+def _closer_look(targets, free, dist, resolution, weights):
+    """The reachable free cell nearest (straight line) to the target cell that scores best, facing
+    it; a target (targets: float (H, W), > 0 on targets) counts when a reachable cell lies within
+    2 approach_m of it, and scores gain_m * its value - the path length to that cell. None when no
+    target is that near. The last resort of plan_goal: a seen goal no free cell is within
+    approach_m of by path, or, with no frontier left, unseen space behind objects, where a goal may
+    hide from every ray."""
+    reach = free & np.isfinite(dist)
+    if not targets.any() or not reach.any():
+        return None
+    far, (ny, nx) = ndimage.distance_transform_edt(~reach, return_indices=True)
+    ty, tx = np.nonzero((targets > 0) & (far * resolution <= 2 * weights.approach_m + 1e-6))
+    if not len(ty):
+        return None
+    ry, rx = ny[ty, tx], nx[ty, tx]
+    path_m = dist[ry, rx] * resolution
+    # the best target; among equals the nearest to its reachable cell
+    score = weights.gain_m * targets[ty, tx] - path_m - 1e-6 * far[ty, tx]
+    i = int(np.argmax(score))
+    r, c = int(ry[i]), int(rx[i])
+    return Candidate(r, c, _heading((r, c), (ty[i], tx[i])), float(score[i]), float(targets[ty[i], tx[i]]),
+                     float(path_m[i]))
 
 
 def _gain(unseen, unobserved, radius: int, stat: str) -> np.ndarray:
