@@ -17,6 +17,7 @@ itself under a hidden temporary name and renamed at the end; an existing OUT is 
 with --force.
 """
 import argparse
+import signal
 import sys
 import time
 from collections import Counter
@@ -266,6 +267,8 @@ def main(argv=None) -> int:
         print(f'{ap.prog}: error: {e}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        # the staging folder is gone: a second Ctrl-C from here on must not turn exit 130 into a kill
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         print(f'{ap.prog}: interrupted; {args.output} was not written', file=sys.stderr)
         return 130
     rate = summary.get('maps', 0) / max(summary['seconds'], 1e-9)

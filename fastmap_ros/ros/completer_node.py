@@ -958,6 +958,15 @@ class CompleterNode(LifecycleNode):
         return self._worker is not None and self._worker.is_alive()
 
 
+def _hard_exit(code: int):
+    """Leave without interpreter shutdown: a worker thread may still be inside torch, and a normal
+    exit would run C++ static destructors under its running ops (std::terminate, SIGABRT)."""
+    rclpy.try_shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def main(args=None):
     rclpy.init(args=args)
     node = executor = None
@@ -965,31 +974,34 @@ def main(args=None):
         try:
             node = CompleterNode()
         except Exception as e:  # configuration or model file errors: say why, no traceback
+            if not rclpy.ok():  # SIGINT / SIGTERM while starting: rclpy shut the context down under it
+                get_logger('completer').info('stopped while starting')
+                _hard_exit(0)
             get_logger('completer').fatal(f'cannot start: {type(e).__name__}: {e}')
             if isinstance(e, StartupTimeout):
-                # the worker may still be inside torch: no interpreter shutdown under it (see below)
-                rclpy.try_shutdown()
-                sys.stdout.flush()
-                sys.stderr.flush()
-                os._exit(1)
+                _hard_exit(1)
             return 1
         executor = make_executor()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        if rclpy.ok():
+            raise
+        # a signal between start-up and spin: the context went down under the executor's set-up
     finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
+        try:
+            if executor is not None:
+                executor.shutdown(timeout_sec=1.0)
+            if node is not None:
+                node.destroy_node()
+        except Exception:
+            if rclpy.ok():
+                raise
         rclpy.try_shutdown()
-    if node is not None and node.completing:
-        # a normal interpreter exit would run C++ static destructors under the worker's running
-        # torch ops (std::terminate, SIGABRT); the ROS entities are gone already
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(0)
+    if node is None or node.completing:
+        _hard_exit(0)  # stopped while starting (the worker may be warming up), or mid-completion
     return 0
 
 
