@@ -14,10 +14,14 @@ BAGS = ROOT / 'bags'
 
 # Every ROS participant the test run creates (in-process or child processes) stays on this
 # machine and in a domain of its own, claimed on this host (ros_env), so parallel test runs and
-# other robots do not interfere. Set at import: rclpy reads the domain when a context starts, and
-# module fixtures start nodes before any test runs.
+# other robots do not interfere; its names carry the run's namespace (NAMESPACE, exported as
+# $FASTMAP_TEST_NS), so that even runs on one domain do not talk to each other's nodes. Set at
+# import: rclpy reads the domain when a context starts, and module fixtures start nodes before any
+# test runs (and test modules read the namespace when imported).
 RUN_DIR = tempfile.mkdtemp(prefix=f'fastmap_ros_tests_{os.getpid()}_')
-ENV = ros_env.environment(ros_env.claim_domain(), os.path.join(RUN_DIR, 'cache'), os.path.join(RUN_DIR, 'log'))
+NAMESPACE = ros_env.new_namespace()  # a fresh one, whatever $FASTMAP_TEST_NS an outer run left
+ENV = ros_env.environment(ros_env.claim_domain(), os.path.join(RUN_DIR, 'cache'), os.path.join(RUN_DIR, 'log'),
+                          NAMESPACE)
 for _k, _v in ENV.items():
     if _v is None:
         os.environ.pop(_k, None)

@@ -1,6 +1,8 @@
 """Test helpers that meet the package as a user does: the installed executables as child processes
 (started from a directory that holds a decoy `fastmap_ros/` source tree), and a plain rclpy client
-in a context of its own that talks to them over DDS."""
+in a context of its own that talks to them over DDS. Both are in the run's ROS namespace
+(ros_env.run_namespace(), NS here): the client's names are relative, the child completer is
+started in it."""
 import os
 import signal
 import subprocess
@@ -25,6 +27,10 @@ import ros_env
 from fastmap_ros.tools.bag_player import stamp_of, TopicLog
 
 TIMEOUT = 60.0
+# the node's start-up line, logged once it serves ("model <name> (<MB>, <n> params), backend=...");
+# a bare 'model ' would also match a library's warning that names a model file
+STARTUP = ' params), backend='
+NS = ros_env.run_namespace()
 LIB = Path(sys.prefix) / 'lib' / 'fastmap_ros'
 LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -83,6 +89,14 @@ def shm_left(segments) -> set:
             if name in present}
 
 
+def in_run_namespace(args) -> list:
+    """A node's command line moved into the run's namespace: `__ns:=/r1` becomes `__ns:=<NS>/r1`,
+    a node without one gets `__ns:=<NS>`; and ros_env.remaps() (/diagnostics)."""
+    moved = [f'__ns:={NS}{a[len("__ns:="):]}'.rstrip('/') if a.startswith('__ns:=') else a for a in args]
+    own = [] if any(a.startswith('__ns:=') for a in args) else ['-r', f'__ns:={NS}']
+    return [*moved, '--ros-args', *own, *ros_env.remaps()]
+
+
 def child_env(tmp_path: Path, domain: str) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_LOG_DIR=str(tmp_path / 'log'),
                AMENT_PREFIX_PATH=sys.prefix, PYTHONUNBUFFERED='1')
@@ -91,11 +105,14 @@ def child_env(tmp_path: Path, domain: str) -> dict:
 
 
 class Process:
-    """An installed executable as a child process, its output collected line by line."""
+    """An installed executable as a child process, its output collected line by line; the
+    `completer` node in the run's namespace (in_run_namespace)."""
 
     def __init__(self, name: str, args, tmp_path: Path, domain: str = None):
         self.domain = domain or fresh_domain()
         cwd = decoy_dir(tmp_path)
+        if name == 'completer':
+            args = in_run_namespace(args)
         self.proc = subprocess.Popen([str(executable(name)), *args], cwd=cwd,
                                      env=child_env(tmp_path, self.domain), stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
@@ -157,7 +174,7 @@ class Process:
             self.proc.wait()
 
 
-def start_completer(tmp_path: Path, *params, ready: str = 'model ', domain: str = None) -> Process:
+def start_completer(tmp_path: Path, *params, ready: str = STARTUP, domain: str = None) -> Process:
     """lib/fastmap_ros/completer with `-p` params (e.g. 'threads:=1'), waited for until its
     start-up line."""
     args = ['--ros-args'] + [a for p in params for a in ('-p', p)]
@@ -176,24 +193,26 @@ class Inbox(TopicLog):
 
 
 class Client:
-    """A plain rclpy node in the child's ROS domain: publishers of maps and goals, inboxes of the
-    outputs, a client of the service; spun by its own executor thread."""
+    """A plain rclpy node in the child's ROS domain and the run's namespace: publishers of maps and
+    goals, inboxes of the outputs, a client of the service; spun by its own executor thread. Topic
+    names are relative (they resolve in the run's namespace, as the child's do)."""
 
-    def __init__(self, domain: str, prefix: str = '/fastmap', input_topic: str = '/fastmap/semantic_map',
-                 goal_topic: str = '/fastmap/goal', outputs=('completed_map', 'goal_likelihood'),
+    def __init__(self, domain: str, prefix: str = 'fastmap', input_topic: str = 'fastmap/semantic_map',
+                 goal_topic: str = 'fastmap/goal', outputs=('completed_map', 'goal_likelihood'),
                  layer_inputs=(), diagnostics: bool = False):
         """layer_inputs: topics to publish layer grids on (publish_layer_set); diagnostics: keep
-        a TopicLog of /diagnostics as self.diag."""
+        a TopicLog of the node's diagnostics (/diagnostics, remapped into the run's namespace) as
+        self.diag."""
         self.context = Context()
         rclpy.init(context=self.context, domain_id=int(domain))
-        self.node = Node('fastmap_test_user', context=self.context)
+        self.node = Node('fastmap_test_user', context=self.context, **ros_env.node_options())
         self.maps = self.node.create_publisher(OccupancyGrid, input_topic, LATCHED)
         self.goals = self.node.create_publisher(String, goal_topic, LATCHED)
         self.layer_pubs = {t: self.node.create_publisher(OccupancyGrid, t, LATCHED) for t in layer_inputs}
         self.inbox = {name: Inbox(self.node, f'{prefix}/{name}', OccupancyGrid) for name in outputs}
         self.info = TopicLog(self.node, f'{prefix}/layers', String, LATCHED)
         if diagnostics:
-            self.diag = TopicLog(self.node, '/diagnostics', DiagnosticArray,
+            self.diag = TopicLog(self.node, 'diagnostics', DiagnosticArray,
                                  QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
         self.service = self.node.create_client(GetMap, f'{prefix}/complete')
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -232,8 +251,9 @@ class Client:
         return self.outputs_for(stamp_of(next(iter(msgs.values()))), marks, timeout)
 
     def set_parameters(self, node_name: str, timeout: float = TIMEOUT, **values) -> list:
-        """What `ros2 param set` does: the node's SetParameters service; -> [SetParametersResult]."""
-        client = self.node.create_client(SetParameters, f'/{node_name}/set_parameters')
+        """What `ros2 param set` does: the node's SetParameters service; -> [SetParametersResult].
+        node_name: relative to the run's namespace ('completer', 'r1/completer')."""
+        client = self.node.create_client(SetParameters, f'{node_name}/set_parameters')
         try:
             assert client.wait_for_service(timeout_sec=timeout), f'{node_name} offers no parameters'
             request = SetParameters.Request(

@@ -7,6 +7,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+import ros_env
 from fastmap_ros.ros.completer_node import CompleterNode, make_executor
 from fastmap_ros.tools.bag_player import BagPlayer
 
@@ -16,18 +17,21 @@ def replay_through_node(model, rows, prefix: str = '/bag_replay', threads: int =
     """The live-node reference (tests, benchmarks/bench_bag.py): bag rows
     [(topic, msgtype, log time, raw)] replayed into an in-process completer node running `model`,
     one map at a time (fastmap_ros.tools.bag_player.BagPlayer), with /fastmap/... moved to <prefix>/...
-    The first `warmup` rows are played once before. -> (BagPlayer.play() of the rows, seconds)."""
-    rows = [(topic.replace('/fastmap/', prefix + '/', 1), *rest) for topic, *rest in rows]
+    and every topic made relative, so that both nodes and all names are in the run's namespace
+    (ros_env). The first `warmup` rows are played once before. -> (BagPlayer.play() of the rows,
+    seconds)."""
+    prefix = prefix.strip('/')
+    rows = [(topic.replace('/fastmap/', f'/{prefix}/', 1).lstrip('/'), *rest) for topic, *rest in rows]
     context = Context()
     rclpy.init(context=context)
     try:
-        node = CompleterNode('bag_replay_completer', model=model, context=context,
+        node = CompleterNode('bag_replay_completer', model=model, context=context, **ros_env.node_options(),
                              parameter_overrides=[
                                  Parameter('threads', value=threads),
                                  Parameter('input_topic', value=f'{prefix}/semantic_map'),
                                  Parameter('goal_topic', value=f'{prefix}/goal'),
                                  Parameter('output_prefix', value=prefix)])
-        client = Node('bag_replay_client', context=context)
+        client = Node('bag_replay_client', context=context, **ros_env.node_options())
         executor = make_executor(context)
         executor.add_node(node)
         executor.add_node(client)

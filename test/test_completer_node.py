@@ -1,8 +1,9 @@
 """The completer node over DDS: in-process nodes (one shared model) fed from the bundled bags.
 
 Three nodes run in one rclpy context, spun by one executor thread: `completer` (label input, the
-defaults), `completer_layers` (layer input on /fastmap/semantic_map/<layer>, outputs under
-/fastmap_layers, publish_layers) and a test client that replays bags and collects outputs.
+defaults), `completer_layers` (layer input on fastmap/semantic_map/<layer>, outputs under
+fastmap_layers, publish_layers) and a test client that replays bags and collects outputs. All are
+in the run's namespace (ros_env.node_options()), and every name here is relative to it.
 """
 import json
 import os
@@ -23,6 +24,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+import ros_env
 from fastmap_ros.ros.completer_node import CompleterNode, make_executor
 from fastmap_ros.tools.bag_player import BagPlayer, stamp_of, TopicLog
 from fastmap_ros.completion.goals import parse_goal
@@ -30,12 +32,13 @@ from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.completion.topics import layer_topic_name, layer_topics
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
-from node_process import Client, own_shm_segments, Process, shm_left, start_completer
+from node_process import Client, NS, own_shm_segments, Process, shm_left, start_completer, STARTUP
 
 TIMEOUT = 30.0
 LATCHED = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-LAYERS_PREFIX = '/fastmap_layers'
+LAYERS_PREFIX = 'fastmap_layers'
+MAP_TOPIC, GOAL_TOPIC = 'fastmap/semantic_map', 'fastmap/goal'  # relative: in the run's namespace
 # README, Message conventions: the layers (label value 1 + index)
 README_LAYERS = ['floor', 'chair', 'couch', 'potted plant', 'bed', 'toilet', 'tv', 'dining-table', 'oven',
                  'sink', 'refrigerator', 'book', 'clock', 'vase', 'cup', 'bottle']
@@ -52,30 +55,47 @@ def values(s):
     return {kv.key: kv.value for kv in s.values}
 
 
+def relative(rows) -> list:
+    """Bag rows with relative topics ('/fastmap/goal' -> 'fastmap/goal'): replayed, they resolve in
+    the run's namespace."""
+    return [(topic.lstrip('/'), *rest) for topic, *rest in rows]
+
+
+class Player(BagPlayer):
+    """A BagPlayer in the run's namespace: the bag's topics and the goal topic relative (BagPlayer's
+    default goal topic is the bag's /fastmap/goal)."""
+
+    def set_goal(self, text, topic=GOAL_TOPIC) -> str:
+        return super().set_goal(text, topic)
+
+    def play(self, rows, goal_topic=GOAL_TOPIC, on_map=None) -> list:
+        return super().play(relative(rows), goal_topic, on_map)
+
+
 class Harness:
     def __init__(self, model):
         self.context = Context()
         rclpy.init(context=self.context)
         self.model = model
         self.labels_node = CompleterNode(
-            'completer', model=model, context=self.context,
+            'completer', model=model, context=self.context, **ros_env.node_options(),
             parameter_overrides=[Parameter('threads', value=1)])
         self.layers_node = CompleterNode(
-            'completer_layers', model=model, context=self.context,
+            'completer_layers', model=model, context=self.context, **ros_env.node_options(),
             parameter_overrides=[Parameter('threads', value=1),
                                  Parameter('input_format', value='layers'),
                                  Parameter('output_prefix', value=LAYERS_PREFIX),
                                  Parameter('publish_layers', value=True)])
-        self.client = Node('fastmap_test_client', context=self.context)
+        self.client = Node('fastmap_test_client', context=self.context, **ros_env.node_options())
         self.executor = make_executor(self.context)
         for node in (self.labels_node, self.layers_node, self.client):
             self.executor.add_node(node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
         self.thread.start()
-        self.labels = BagPlayer(self.client, self.labels_node, TIMEOUT)
-        self.layers = BagPlayer(self.client, self.layers_node, TIMEOUT)
-        self.layers_info = TopicLog(self.client, '/fastmap/layers', String, LATCHED)
-        self.diag = TopicLog(self.client, '/diagnostics', DiagnosticArray,
+        self.labels = Player(self.client, self.labels_node, TIMEOUT)
+        self.layers = Player(self.client, self.layers_node, TIMEOUT)
+        self.layers_info = TopicLog(self.client, 'fastmap/layers', String, LATCHED)
+        self.diag = TopicLog(self.client, 'diagnostics', DiagnosticArray,
                              QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
 
     def close(self):
@@ -93,7 +113,7 @@ class Harness:
 
     def publish_map(self, msg):
         """One label grid into `completer`; -> its outputs."""
-        return self.labels.publish_maps({'/fastmap/semantic_map': msg})
+        return self.labels.publish_maps({MAP_TOPIC: msg})
 
 
 @pytest.fixture(scope='module')
@@ -194,7 +214,7 @@ def test_explore_layers_bag(ros, bag_path, read_bag):
     rows = read_bag(bag_path('explore_layers.mcap'))
     done = ros.layers.play(rows)
     assert len(done) == 6
-    topics = layer_topics('/fastmap/semantic_map', ros.model.layer_names)
+    topics = layer_topics(MAP_TOPIC, ros.model.layer_names)
     for msgs, outs, _ in done:
         ins = [msgs[t] for t in topics]
         for out in outs.values():
@@ -239,7 +259,7 @@ def test_service_returns_completed_map(ros):
     msg = label_grid(partial_labels(labels, masks[3]), (3000, 5), resolution=0.06)
     ros.labels.set_goal('toilet')
     published = ros.publish_map(msg)
-    client = ros.client.create_client(GetMap, '/fastmap/complete')
+    client = ros.client.create_client(GetMap, 'fastmap/complete')
     try:
         assert client.wait_for_service(timeout_sec=TIMEOUT)
         marks = ros.labels.marks()
@@ -264,13 +284,13 @@ def call(client, timeout=TIMEOUT):
 
 
 def test_service_before_any_map_returns_empty_grid(ros):
-    node = CompleterNode('completer_fresh', model=ros.model, context=ros.context,
+    node = CompleterNode('completer_fresh', model=ros.model, context=ros.context, **ros_env.node_options(),
                          parameter_overrides=[Parameter('threads', value=1),
-                                              Parameter('input_topic', value='/fresh/in'),
-                                              Parameter('goal_topic', value='/fresh/goal'),
-                                              Parameter('output_prefix', value='/fresh')])
+                                              Parameter('input_topic', value='fresh/in'),
+                                              Parameter('goal_topic', value='fresh/goal'),
+                                              Parameter('output_prefix', value='fresh')])
     ros.executor.add_node(node)
-    client = ros.client.create_client(GetMap, '/fresh/complete')
+    client = ros.client.create_client(GetMap, 'fresh/complete')
     try:
         assert client.wait_for_service(timeout_sec=TIMEOUT)
         response = call(client)
@@ -287,7 +307,7 @@ def test_unknown_goal_keeps_previous_goal(ros):
     # (no NUL: a ROS string ends at the first NUL on the wire)
     for junk in ('sofa', 'chair, unicorn', 'x' * 300, 'bed\x07\x1b', 'floor'):
         start = ros.diag.mark()
-        ros.labels.publisher('/fastmap/goal', String).publish(String(data=junk))
+        ros.labels.publisher(GOAL_TOPIC, String).publish(String(data=junk))
         s = ros.wait_status('completer', lambda s: s.level == DiagnosticStatus.WARN
                             and 'goal rejected' in s.message, start)
         assert values(s)['goal'] == 'sink'
@@ -301,7 +321,7 @@ def test_unknown_goal_keeps_previous_goal(ros):
 
 
 def test_bad_maps_do_not_kill_the_node(ros):
-    pub = ros.labels.publisher('/fastmap/semantic_map', OccupancyGrid)
+    pub = ros.labels.publisher(MAP_TOPIC, OccupancyGrid)
     short = label_grid(np.zeros((10, 10), np.int8), (5000, 0))
     short.data = short.data[:50]  # data length != width * height
     out_of_range = label_grid(np.full((10, 10), 42, np.int8), (5000, 1))
@@ -336,7 +356,7 @@ def test_worker_errors_are_reported_and_survived(ros, monkeypatch):
     _, labels, masks = explore_sequence(16, 120, 100)
     first = label_grid(partial_labels(labels, masks[0]), (8000, 0))
     start = ros.diag.mark()
-    ros.labels.publisher('/fastmap/semantic_map', OccupancyGrid).publish(first)
+    ros.labels.publisher(MAP_TOPIC, OccupancyGrid).publish(first)
     s = ros.wait_status('completer', lambda s: s.level == DiagnosticStatus.ERROR, start)
     assert 'injected failure' in s.message
     second = label_grid(partial_labels(labels, masks[1]), (8000, 1))
@@ -346,7 +366,7 @@ def test_worker_errors_are_reported_and_survived(ros, monkeypatch):
 
 def test_incomplete_layer_sets_are_dropped(ros):
     """Layer grids are matched by stamp; a set that never completes is dropped, not mixed."""
-    topics = layer_topics('/fastmap/semantic_map', ros.model.layer_names)
+    topics = layer_topics(MAP_TOPIC, ros.model.layer_names)
     layers, _, masks = explore_sequence(17, 150, 160)
     seen = np.where(masks[1][None], layers.astype(np.int8) * 100, -1).astype(np.int8)
 
@@ -383,7 +403,7 @@ def test_latest_map_wins_and_every_map_is_counted(ros, monkeypatch):
             assert release.wait(TIMEOUT), 'never released'
         return real(msg, goals)
     monkeypatch.setattr(completer, 'complete_label_msg', slow)
-    pub = ros.labels.publisher('/fastmap/semantic_map', OccupancyGrid)
+    pub = ros.labels.publisher(MAP_TOPIC, OccupancyGrid)
     before = node.diagnostics_values()
     _, labels, masks = explore_sequence(15, 224, 224, steps=5)
     msgs = [label_grid(partial_labels(labels, m), (6000, k)) for k, m in enumerate(masks)]
@@ -429,11 +449,11 @@ def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
                           tmp_path / sig.name) for sig in signals}
     try:
         for sig, proc in procs.items():
-            line = proc.wait_line('model ')
+            line = proc.wait_line(STARTUP)
             assert f'model {model.name} ' in line
             assert 'MB' in line and 'params' in line and 'threads=1' in line
-            assert '/fastmap/semantic_map' in line and '/fastmap/completed_map' in line
-            assert '/fastmap/goal' in line and '/fastmap/complete' in line
+            assert f'{NS}/fastmap/semantic_map' in line and f'{NS}/fastmap/completed_map' in line
+            assert f'{NS}/fastmap/goal' in line and f'{NS}/fastmap/complete' in line
         owned = {sig: own_shm_segments(proc.proc.pid) for sig, proc in procs.items()}
         codes = {sig: proc.stop(sig) for sig, proc in procs.items()}
         for sig, proc in procs.items():
@@ -488,9 +508,9 @@ def test_node_starts_on_torch_and_switches_to_a_backend_prepared_in_the_backgrou
     context = Context()
     rclpy.init(context=context)
     try:
-        node = CompleterNode('completer_bg', context=context, parameter_overrides=[
+        node = CompleterNode('completer_bg', context=context, **ros_env.node_options(), parameter_overrides=[
             Parameter('model_path', value=path), Parameter('backend', value='onnx'),
-            Parameter('threads', value=1), Parameter('output_prefix', value='/fastmap_bg')])
+            Parameter('threads', value=1), Parameter('output_prefix', value='fastmap_bg')])
         try:
             assert node.completer.model.backend == 'torch'
             assert node.diagnostics_values()['backend'] == 'torch'
@@ -537,11 +557,12 @@ def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch)
     rclpy.init(context=context)
     try:
         overrides = [Parameter('model_path', value=path), Parameter('backend', value='torch'),
-                     Parameter('threads', value=1), Parameter('output_prefix', value='/fastmap_thread')]
-        node = CompleterNode('completer_thread', context=context, parameter_overrides=overrides)
+                     Parameter('threads', value=1), Parameter('output_prefix', value='fastmap_thread')]
+        node = CompleterNode('completer_thread', context=context, **ros_env.node_options(),
+                             parameter_overrides=overrides)
         executor = make_executor(context)
         executor.add_node(node)
-        client = Node('fastmap_thread_client', context=context)
+        client = Node('fastmap_thread_client', context=context, **ros_env.node_options())
         executor.add_node(client)
         spin = threading.Thread(target=executor.spin, daemon=True)
         spin.start()
@@ -549,7 +570,7 @@ def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch)
             assert threads['built'] is node._worker and node._worker is not threading.main_thread()
             _, labels, masks = explore_sequence(2, 64, 64)
             outs = BagPlayer(client, node, TIMEOUT).publish_maps(
-                {'/fastmap/semantic_map': label_grid(partial_labels(labels, masks[1]), (5, 0))})
+                {MAP_TOPIC: label_grid(partial_labels(labels, masks[1]), (5, 0))})
             assert set(outs) == {'completed_map', 'goal_likelihood', 'completed_occupancy'}
             assert threads['ran'] is node._worker
         finally:
@@ -557,7 +578,7 @@ def test_the_model_is_loaded_and_run_in_the_worker_thread(tmp_path, monkeypatch)
             node.destroy_node()
         before = set(threading.enumerate())
         with pytest.raises(ValueError, match='layer_names'):
-            CompleterNode('completer_bad', context=context, parameter_overrides=overrides + [
+            CompleterNode('completer_bad', context=context, **ros_env.node_options(), parameter_overrides=overrides + [
                 Parameter('layer_names', value=['a', 'b'])])
         time.sleep(0.2)
         assert not [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
@@ -583,7 +604,8 @@ def test_a_model_load_that_hangs_fails_start_up_with_a_clear_error(monkeypatch):
     before = set(threading.enumerate())
     try:
         with pytest.raises(completer_node.StartupTimeout, match='did not load the model in 0.5 s'):
-            CompleterNode('completer_hang', context=context, parameter_overrides=[Parameter('backend', value='torch')])
+            CompleterNode('completer_hang', context=context, **ros_env.node_options(),
+                          parameter_overrides=[Parameter('backend', value='torch')])
         assert entered.is_set()
         (worker,) = [t for t in set(threading.enumerate()) - before if t.name == 'fastmap_worker']
         release.set()

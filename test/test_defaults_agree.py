@@ -9,7 +9,7 @@ from rosbags.typesys import get_typestore, Stores
 
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_values, GridInfo, labels_to_layers, layers_to_labels
-from node_process import child_env, Client, decoy_dir, Process, stamp_of
+from node_process import child_env, Client, decoy_dir, Process, stamp_of, STARTUP
 
 GOAL, GOAL_INDEX = 'couch', 2
 ORIGIN = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
@@ -26,9 +26,9 @@ def test_node_predict_and_bag_tool_agree_with_their_defaults(tmp_path, make_bags
     node = Process('completer', [], tmp_path / 'node')
     client = None
     try:
-        if 'preparing' in node.wait_line('model '):
+        if 'preparing' in node.wait_line(STARTUP):
             node.wait_line('from now on', timeout=900)
-        assert 'decoder=context' in node.wait_line('model ')
+        assert 'decoder=context' in node.wait_line(STARTUP)
         client = Client(node.domain)
         client.set_goal(GOAL)
         node.wait_line(f'goal: {GOAL}')

@@ -1,5 +1,5 @@
-"""The installed `completer` publishes where to go: /fastmap/goal_pose, /fastmap/frontiers and the
-images, checked from another process over DDS."""
+"""The installed `completer` publishes where to go: fastmap/goal_pose, fastmap/frontiers and the
+images (in the run's namespace, as every name here), checked from another process over DDS."""
 import math
 import time
 
@@ -33,11 +33,11 @@ def yaw_of(pose):
 class Guidance:
     def __init__(self, client):
         self.client = client
-        self.goal_pose = Inbox(client.node, '/fastmap/goal_pose', PoseStamped)
-        self.frontiers = Inbox(client.node, '/fastmap/frontiers', PoseArray)
-        self.images = {name: Inbox(client.node, f'/fastmap/{name}/image', Image)
+        self.goal_pose = Inbox(client.node, 'fastmap/goal_pose', PoseStamped)
+        self.frontiers = Inbox(client.node, 'fastmap/frontiers', PoseArray)
+        self.images = {name: Inbox(client.node, f'fastmap/{name}/image', Image)
                        for name in ('completed_map', 'goal_likelihood')}
-        self.robot = client.node.create_publisher(PoseStamped, '/fastmap/robot_pose', LATCHED)
+        self.robot = client.node.create_publisher(PoseStamped, 'fastmap/robot_pose', LATCHED)
 
     def send_robot(self, x, y):
         self.client.wait_connected(self.robot)

@@ -1,6 +1,8 @@
-"""The test run's isolation (conftest, ros_env): ROS domains claimed per host, the package's own
-variables and the ROS environment set for every test and child process."""
+"""The test run's isolation (conftest, ros_env): ROS domains claimed per host, the run's ROS
+namespace, the package's own variables and the ROS environment set for every test and child
+process. (That a child node's names all carry the namespace: test_node_process.)"""
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -39,5 +41,16 @@ def test_each_test_gets_the_run_s_environment():
     assert os.environ['ROS_LOG_DIR'].startswith(conftest.RUN_DIR)
     assert os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     assert os.environ['RMW_IMPLEMENTATION'] == 'rmw_fastrtps_cpp'
+    assert os.environ[ros_env.NAMESPACE_VARIABLE] == conftest.NAMESPACE == ros_env.run_namespace()
     foreign = [k for k in os.environ if k.startswith(ros_env.ROS_PREFIXES) and k not in conftest.ENV]
     assert not foreign
+
+
+def test_the_run_s_namespace_and_a_child_node_s_command_line():
+    from node_process import in_run_namespace
+    ns = conftest.NAMESPACE
+    assert re.fullmatch(rf'/fastmap_test_{os.getpid()}_[0-9a-f]{{6}}', ns)
+    diagnostics = ['-r', f'/diagnostics:={ns}/diagnostics']
+    assert in_run_namespace([]) == ['--ros-args', '-r', f'__ns:={ns}', *diagnostics]
+    assert in_run_namespace(['--ros-args', '-r', '__ns:=/r1', '-p', 'threads:=1']) == [
+        '--ros-args', '-r', f'__ns:={ns}/r1', '-p', 'threads:=1', '--ros-args', *diagnostics]

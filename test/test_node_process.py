@@ -1,5 +1,6 @@
 """The installed `completer` as a user meets it: lib/fastmap_ros/completer started as a child process
-(from a directory with a decoy fastmap_ros/ source tree), fed and asked from this process over DDS."""
+(from a directory with a decoy fastmap_ros/ source tree), fed and asked from this process over DDS,
+both in the run's ROS namespace (node_process.NS; topic names here are relative to it)."""
 import json
 import os
 import signal
@@ -10,10 +11,12 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
+from rclpy.node import NodeNameNonExistentError
 
+import ros_env
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import fill_grid, grid_info, grid_values, GridInfo
-from node_process import Client, fresh_domain, Process, result_of, stamp_of, start_completer, TIMEOUT
+from node_process import Client, fresh_domain, NS, Process, result_of, stamp_of, STARTUP, start_completer, TIMEOUT
 
 
 def label_grid(labels, stamp, resolution=0.05):
@@ -123,6 +126,48 @@ def test_service_before_any_map_returns_an_empty_grid_and_then_works(tmp_path, m
     assert 'Traceback' not in proc.output
 
 
+SYSTEM_TOPICS = {'/rosout', '/parameter_events'}  # every node's, at the root whatever its namespace
+
+
+def node_graph(client, name='completer', timeout=30.0) -> dict:
+    """-> {'publishers' | 'subscriptions' | 'services': [names]} of node `name` in the run's
+    namespace, as the client discovers them, once its outputs and its service are seen (discovery is
+    asynchronous: polled up to `timeout` s)."""
+    node, deadline, graph = client.node, time.monotonic() + timeout, {}
+    while time.monotonic() < deadline:
+        try:
+            graph = {'publishers': node.get_publisher_names_and_types_by_node(name, NS),
+                     'subscriptions': node.get_subscriber_names_and_types_by_node(name, NS),
+                     'services': node.get_service_names_and_types_by_node(name, NS)}
+        except NodeNameNonExistentError:  # not discovered yet
+            graph = {}
+        graph = {kind: sorted(n for n, _ in entries) for kind, entries in graph.items()}
+        if (f'{NS}/fastmap/completed_map' in graph.get('publishers', ())
+                and f'{NS}/fastmap/complete' in graph.get('services', ())):
+            return graph
+        time.sleep(0.2)
+    raise AssertionError(f'{NS}/{name} not discovered in {timeout} s: {graph}, nodes '
+                         f'{node.get_node_names_and_namespaces()}')
+
+
+def test_the_node_s_names_carry_the_run_s_namespace(node):
+    """Tests isolate themselves: the child completer is in the run's namespace, so even a test run
+    on the same domain would not meet it. Every topic it publishes or subscribes and every service
+    it offers starts with the namespace (its /diagnostics too, remapped), none is at the bare
+    /fastmap/..., and only the system topics stay at the root."""
+    proc, client = node
+    assert NS.startswith('/fastmap_test_') and NS.count('/') == 1
+    graph = node_graph(client)
+    assert f'{NS}/diagnostics' in graph['publishers'], graph
+    assert f'{NS}/fastmap/semantic_map' in graph['subscriptions'], graph
+    for kind, names in graph.items():
+        assert not [n for n in names if n.startswith('/fastmap/')], (kind, names)
+        assert not [n for n in names if not n.startswith(NS + '/') and n not in SYSTEM_TOPICS], (kind, names)
+    assert ('completer', NS) in client.node.get_node_names_and_namespaces()
+    assert not [t for t, _ in client.node.get_topic_names_and_types() if t.startswith('/fastmap/')]
+    assert f'[{ros_env.logger_name("completer")}]' in proc.wait_line(STARTUP)
+
+
 def test_sigint_after_service_use_exits_cleanly(node, maps):
     proc, client = node
     client.call()
@@ -131,13 +176,25 @@ def test_sigint_after_service_use_exits_cleanly(node, maps):
     assert 'Traceback' not in proc.output and 'shadowed' not in proc.output
 
 
+def test_sigint_at_the_start_up_line_exits_cleanly(tmp_path):
+    """SIGINT the moment the start-up line appears, while main() still sets up the executor (a
+    signal there used to end in exit 1 or an RCLError traceback): exit code 0, no traceback."""
+    proc = Process('completer', ['--ros-args', '-p', 'backend:=torch', '-p', 'threads:=1'], tmp_path)
+    try:
+        proc.wait_line(STARTUP)
+        code = proc.stop(signal.SIGINT)
+    finally:
+        proc.kill()
+    assert code == 0 and 'Traceback' not in proc.output and 'cannot start' not in proc.output, proc.output
+
+
 def test_params_file_as_documented(tmp_path, maps):
     """--params-file params/completer.yaml (the README's command) starts the node as its defaults."""
     params = Path(__file__).resolve().parent.parent / 'params' / 'completer.yaml'
     proc = Process('completer', ['--ros-args', '--params-file', str(params), '-p', 'backend:=torch'], tmp_path)
     client = None
     try:
-        line = proc.wait_line('model ')
+        line = proc.wait_line(STARTUP)
         assert 'decoder=context' in line and 'threads=2' in line and 'backend=torch' in line
         client = Client(proc.domain)
         msg = label_grid(maps[3], (9, 0))
@@ -248,7 +305,7 @@ def test_layer_input_with_layer_outputs(tmp_path):
     seen = partial_layer_percent(layers, masks[2])
     proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'input_format:=layers',
                            'publish_layers:=true')
-    topics = layer_topics('/fastmap/semantic_map', README_LAYERS)
+    topics = layer_topics('fastmap/semantic_map', README_LAYERS)
     outputs = ['goal_likelihood'] + layer_topics('completed_map', README_LAYERS)
     client = Client(proc.domain, layer_inputs=topics, outputs=outputs)
     try:
@@ -357,7 +414,7 @@ def test_the_installed_node_says_when_it_cannot_keep_up(tmp_path, maps):
     proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=chair')
     client = Client(proc.domain, diagnostics=True)
     try:
-        line = proc.wait_line('model ')
+        line = proc.wait_line(STARTUP)
         assert 'one 224 x 224 map with a goal takes' in line and 'maps/s' in line, line
         big = np.kron(maps[-1], np.ones((6, 6), np.int8))  # 1344 x 1344: 36 windows a map, on any CPU slow
         client.wait_connected(client.maps)
@@ -415,7 +472,7 @@ def test_sigint_during_an_auto_export_leaves_no_child_process(tmp_path):
     child with it."""
     proc = start_completer(tmp_path, 'threads:=1')
     try:
-        assert 'preparing auto in the background' in proc.wait_line('model ')
+        assert 'preparing auto in the background' in proc.wait_line(STARTUP)
         deadline = time.monotonic() + TIMEOUT
         while not (kids := [k for k in _children(proc.proc.pid) if 'fastmap_ros.runtime.prepare' in
                             Path(f'/proc/{k}/cmdline').read_bytes().decode(errors='replace')]):

@@ -1,7 +1,8 @@
 """The installed `completer` in a robot's ROS 2 stack, as a child process: namespaces and the /**
 params file (two robots on one domain), the poses localizers publish and their staleness,
 completed_occupancy for RViz and nav2, goal_pose hysteresis with goal_status, and the package's
-Python log lines on /rosout."""
+Python log lines on /rosout. Every node is in the run's namespace (node_process.NS), a robot's
+namespace below it (<NS>/r1); topic and service names here are relative to it."""
 import json
 import time
 import shutil
@@ -16,9 +17,10 @@ from rcl_interfaces.msg import Log
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
+import ros_env
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_info, grid_values, labels_to_occupancy
-from node_process import (Client, fresh_domain, Inbox, Process, result_of, stamp_of,
+from node_process import (Client, fresh_domain, Inbox, NS, Process, result_of, stamp_of, STARTUP,
                           start_completer, TIMEOUT)
 from test_node_process import check_completion, diag_values, label_grid, status_of
 
@@ -36,8 +38,9 @@ def maps():
 
 
 def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps):
-    """-r __ns:=/r1 and /r2: each node's topics and service move into its namespace, each completes
-    its own maps, nothing is published under /fastmap, and the /** params file applies to both."""
+    """-r __ns:=/r1 and /r2 (<NS>/r1 and <NS>/r2 in this run): each node's topics and service move
+    into its namespace, each completes its own maps, nothing is published under <NS>/fastmap, and
+    the /** params file applies to both."""
     params = yaml.safe_load(ROOT_PARAMS.read_text())
     assert list(params) == ['/**']
     params['/**']['ros__parameters'].update(threads=1, backend='torch', likelihood_smoothing=1.5)
@@ -49,11 +52,13 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
     clients = {}
     try:
         for ns, proc in procs.items():
-            line = proc.wait_line('model ')
-            assert f'[{ns}.completer]' in line and 'threads=1' in line and 'backend=torch' in line, line
-            assert f'input labels on /{ns}/fastmap/semantic_map' in line and f'service /{ns}/fastmap/complete' in line
-        clients = {ns: Client(domain, prefix=f'/{ns}/fastmap', input_topic=f'/{ns}/fastmap/semantic_map',
-                              goal_topic=f'/{ns}/fastmap/goal', outputs=('completed_map', OCCUPANCY))
+            line = proc.wait_line(STARTUP)
+            assert f'[{ros_env.logger_name(ns + ".completer")}]' in line, line
+            assert 'threads=1' in line and 'backend=torch' in line, line
+            assert f'input labels on {NS}/{ns}/fastmap/semantic_map' in line, line
+            assert f'service {NS}/{ns}/fastmap/complete' in line, line
+        clients = {ns: Client(domain, prefix=f'{ns}/fastmap', input_topic=f'{ns}/fastmap/semantic_map',
+                              goal_topic=f'{ns}/fastmap/goal', outputs=('completed_map', OCCUPANCY))
                    for ns in procs}
         sent = {'r1': label_grid(maps[2], (31, 0)), 'r2': label_grid(maps[-1][:150, :200], (32, 0))}
         outs = {ns: clients[ns].publish_map(sent[ns], outputs=('completed_map', OCCUPANCY)) for ns in procs}
@@ -70,16 +75,18 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
         counts = {}
         deadline = time.monotonic() + 30.0
         while time.monotonic() < deadline:
-            counts = {'r1': user.count_publishers('/r1/fastmap/completed_map'),
-                      'r2': user.count_publishers('/r2/fastmap/completed_map'),
-                      'diagnostics': user.count_publishers('/diagnostics')}
+            counts = {'r1': user.count_publishers('r1/fastmap/completed_map'),
+                      'r2': user.count_publishers('r2/fastmap/completed_map'),
+                      'diagnostics': user.count_publishers('diagnostics')}
             if counts['r1'] == 1 and counts['r2'] == 1 and counts['diagnostics'] >= 2:
                 break
             time.sleep(0.2)
         assert counts['r1'] == 1 and counts['r2'] == 1, counts
-        assert counts['diagnostics'] >= 2, counts  # stays absolute, as nav2's diagnostics
-        assert user.count_publishers('/fastmap/completed_map') == 0
-        assert user.count_subscribers('/fastmap/semantic_map') == 0
+        # stays absolute, as nav2's diagnostics (/diagnostics, which the run remaps to <NS>/diagnostics)
+        assert counts['diagnostics'] >= 2, counts
+        assert user.count_publishers('r1/diagnostics') == 0 and user.count_publishers('r2/diagnostics') == 0
+        assert user.count_publishers('fastmap/completed_map') == 0
+        assert user.count_subscribers('fastmap/semantic_map') == 0
     finally:
         for client in clients.values():
             client.close()
@@ -111,10 +118,10 @@ def rclpy_duration(seconds):
 class Goals:
     """Inboxes of goal_pose and goal_status, and a robot pose publisher of one type."""
 
-    def __init__(self, client, kind='PoseStamped', topic='/fastmap/robot_pose'):
+    def __init__(self, client, kind='PoseStamped', topic='fastmap/robot_pose'):
         self.client, self.kind = client, kind
-        self.goal_pose = Inbox(client.node, '/fastmap/goal_pose', PoseStamped)
-        self.status = Inbox(client.node, '/fastmap/goal_status', String)
+        self.goal_pose = Inbox(client.node, 'fastmap/goal_pose', PoseStamped)
+        self.status = Inbox(client.node, 'fastmap/goal_status', String)
         self.robot = client.node.create_publisher(POSE_TYPES[kind], topic, QoSProfile(depth=5))
 
     def status_for(self, stamp, start=0) -> dict:
@@ -148,7 +155,7 @@ def test_robot_pose_types_timeout_and_off_map(tmp_path, maps, kind, param):
     goals = Goals(client, kind)
     try:
         if kind == 'PoseWithCovarianceStamped':
-            proc.wait_line(f'robot pose: {kind} on /fastmap/robot_pose')
+            proc.wait_line(f'robot pose: {kind} on {NS}/fastmap/robot_pose')
         goals.send_robot(5.0, 5.0)
         msg = label_grid(maps[2], (41, 0))
         client.publish_map(msg)
@@ -269,10 +276,11 @@ def test_package_log_lines_reach_rosout(tmp_path):
                                  '-p', f'model_path:={model}'], tmp_path / 'cwd', domain)
     try:
         line = proc.wait_line('unusable')
-        assert '[WARN]' in line and '[completer]' in line and graph in line, line
+        assert '[WARN]' in line and f'[{ros_env.logger_name("completer")}]' in line and graph in line, line
         log = rosout.wait(lambda m: 'unusable' in m.msg, timeout=TIMEOUT)
-        assert log.name == 'completer' and log.level == Log.WARN and graph in log.msg, log
-        proc.wait_line('model ', timeout=600)  # it exports the graph again and starts on it
+        assert log.name == ros_env.logger_name('completer') and log.level == Log.WARN and graph in log.msg, log
+        # it exports the graph again and starts on it (the start-up line: the warning holds 'model ' too)
+        proc.wait_line(' params), backend=', timeout=600)
     finally:
         client.close()
         code = proc.stop()
@@ -283,7 +291,7 @@ def change_state(client, transition, node='completer'):
     """What nav2's lifecycle_manager does: lifecycle_msgs/srv/ChangeState; -> success."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
-    service = client.node.create_client(ChangeState, f'/{node}/change_state')
+    service = client.node.create_client(ChangeState, f'{node}/change_state')
     try:
         assert service.wait_for_service(timeout_sec=TIMEOUT), 'no change_state service'
         request = ChangeState.Request(transition=Transition(id=getattr(Transition, f'TRANSITION_{transition}')))
@@ -294,7 +302,7 @@ def change_state(client, transition, node='completer'):
 
 def lifecycle_state(client, node='completer') -> str:
     from lifecycle_msgs.srv import GetState
-    service = client.node.create_client(GetState, f'/{node}/get_state')
+    service = client.node.create_client(GetState, f'{node}/get_state')
     try:
         assert service.wait_for_service(timeout_sec=TIMEOUT), 'no get_state service'
         return result_of(service.call_async(GetState.Request())).current_state.label
@@ -319,31 +327,31 @@ def test_managed_node_follows_lifecycle_transitions(tmp_path, maps):
     pubs, subs = client.node.count_publishers, client.node.count_subscribers
     try:
         assert lifecycle_state(client) == 'unconfigured' and 'model ' not in proc.output
-        assert pubs('/fastmap/completed_map') == 0 and subs('/fastmap/semantic_map') == 0
+        assert pubs('fastmap/completed_map') == 0 and subs('fastmap/semantic_map') == 0
         assert change_state(client, 'CONFIGURE')
-        assert 'model fastmap-default-4L256' in proc.wait_line('model ')
+        assert 'model fastmap-default-4L256' in proc.wait_line(STARTUP)
         assert lifecycle_state(client) == 'inactive'
-        wait_count(pubs, '/fastmap/completed_map', 1)
-        assert subs('/fastmap/semantic_map') == 0
+        wait_count(pubs, 'fastmap/completed_map', 1)
+        assert subs('fastmap/semantic_map') == 0
         assert client.call().map.info.width == 0  # inactive: the service answers an empty grid
         proc.wait_line('called while the node is inactive')
         assert change_state(client, 'ACTIVATE') and lifecycle_state(client) == 'active'
         msg = label_grid(maps[2], (71, 0))
         check_completion(client.publish_map(msg)['completed_map'], msg)
         assert change_state(client, 'DEACTIVATE') and lifecycle_state(client) == 'inactive'
-        wait_count(subs, '/fastmap/semantic_map', 0)
+        wait_count(subs, 'fastmap/semantic_map', 0)
         marks = client.marks()
         assert client.call().map.info.width == 0
         assert client.inbox['completed_map'].mark() == marks['completed_map']
         assert change_state(client, 'CLEANUP') and lifecycle_state(client) == 'unconfigured'
         proc.wait_line('model freed')
-        wait_count(pubs, '/fastmap/completed_map', 0)
+        wait_count(pubs, 'fastmap/completed_map', 0)
         # configured and activated again, it completes as before
         assert change_state(client, 'CONFIGURE') and change_state(client, 'ACTIVATE')
         msg = label_grid(maps[3], (72, 0))
         check_completion(client.publish_map(msg)['completed_map'], msg)
         assert change_state(client, 'ACTIVE_SHUTDOWN') and lifecycle_state(client) == 'finalized'
-        wait_count(pubs, '/fastmap/completed_map', 0)
+        wait_count(pubs, 'fastmap/completed_map', 0)
     finally:
         client.close()
         code = proc.stop()

@@ -4,7 +4,8 @@ repeated worker errors log their traceback once; model file problems stop start-
 line and no traceback; nothing is unpickled.
 
 The in-process nodes are test_completer_node's Harness (one shared model) in a ROS domain of this
-module's own; the start-up checks run the installed `lib/fastmap_ros/completer` as child processes.
+module's own and the run's namespace (topic names relative to it); the start-up checks run the
+installed `lib/fastmap_ros/completer` as child processes.
 """
 import array
 import itertools
@@ -26,9 +27,9 @@ from rclpy.parameter import Parameter
 from safetensors.torch import load_file, save_file
 from std_msgs.msg import String
 
+import ros_env
 from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_model, ModelFileError, read_metadata
 from fastmap_ros.ros.completer_node import _Throttle, CompleterNode, WARN_THROTTLE_S
-from fastmap_ros.tools.bag_player import BagPlayer
 from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.completion.topics import layer_topics
@@ -36,10 +37,9 @@ from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels, 
 from model_fixtures import make_tiny_model
 from msg_adapters import fill_grid, GeometryError, grid_values, GridInfo
 from node_process import fresh_domain, Process
-from test_completer_node import call, check_label_outputs, Harness, label_grid, TIMEOUT, values
+from test_completer_node import (call, check_label_outputs, GOAL_TOPIC, Harness, label_grid, MAP_TOPIC,
+                                 Player, TIMEOUT, values)
 
-MAP_TOPIC = '/fastmap/semantic_map'
-GOAL_TOPIC = '/fastmap/goal'
 SMALL_MAX_CELLS = 10_000
 WARN, OK, ERROR = DiagnosticStatus.WARN, DiagnosticStatus.OK, DiagnosticStatus.ERROR
 _stamps = itertools.count(1)
@@ -52,7 +52,7 @@ def next_stamp():
 @pytest.fixture(scope='module')
 def ros(model):
     """Harness (`completer` on labels, `completer_layers` on layer grids, a client) plus `small`
-    (max_cells=SMALL_MAX_CELLS, topics under /small), in a domain of this module's own."""
+    (max_cells=SMALL_MAX_CELLS, topics under small/), in a domain of this module's own."""
     saved = os.environ['ROS_DOMAIN_ID']
     domain = int(fresh_domain())
     os.environ['ROS_DOMAIN_ID'] = str(domain)
@@ -61,7 +61,7 @@ def ros(model):
     finally:
         os.environ['ROS_DOMAIN_ID'] = saved
     assert harness.context.get_domain_id() == domain
-    harness.small, harness.small_player = extra_node(harness, 'completer_small', '/small',
+    harness.small, harness.small_player = extra_node(harness, 'completer_small', 'small',
                                                      max_cells=SMALL_MAX_CELLS)
     yield harness
     remove_node(harness, harness.small)
@@ -70,13 +70,13 @@ def ros(model):
 
 def extra_node(ros, name, prefix, **params):
     """Another completer (label input) on <prefix>/semantic_map, <prefix>/goal, outputs under
-    prefix, added to the harness' executor; -> (node, BagPlayer)."""
-    node = CompleterNode(name, model=ros.model, context=ros.context, parameter_overrides=[
+    prefix (relative: in the run's namespace), added to the harness' executor; -> (node, Player)."""
+    node = CompleterNode(name, model=ros.model, context=ros.context, **ros_env.node_options(), parameter_overrides=[
         Parameter('threads', value=1), Parameter('input_topic', value=f'{prefix}/semantic_map'),
         Parameter('goal_topic', value=f'{prefix}/goal'), Parameter('output_prefix', value=prefix),
         *(Parameter(k, value=v) for k, v in params.items())])
     ros.executor.add_node(node)
-    return node, BagPlayer(ros.client, node, TIMEOUT)
+    return node, Player(ros.client, node, TIMEOUT)
 
 
 def remove_node(ros, node):
@@ -173,10 +173,10 @@ def test_bad_label_map_is_reported_and_survived(ros, scene, case):
 
 def test_map_over_max_cells_is_refused(ros, scene):
     big = label_grid(np.full((101, 100), -1, np.int8), next_stamp())  # 10100 > SMALL_MAX_CELLS
-    pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
+    pub = ros.small_player.publisher('small/semantic_map', OccupancyGrid)
     expect_warning(ros, ros.small, lambda: pub.publish(big),
                    f'101 = 10100 cells exceeds max_cells={SMALL_MAX_CELLS}')
-    label_map_recovers(ros, scene, ros.small, ros.small_player, '/small/semantic_map')
+    label_map_recovers(ros, scene, ros.small, ros.small_player, 'small/semantic_map')
 
 
 def test_max_cells_boundary(ros, scene):
@@ -184,13 +184,13 @@ def test_max_cells_boundary(ros, scene):
     labels = np.full((100, 100), -1, np.int8)
     labels[:, :50] = 1
     exact = label_grid(labels, next_stamp())
-    outs = expect_recovery(ros, ros.small, ros.small_player, {'/small/semantic_map': exact})
+    outs = expect_recovery(ros, ros.small, ros.small_player, {'small/semantic_map': exact})
     check_label_outputs(outs, exact)
     over = label_grid(np.full((137, 73), 1, np.int8), next_stamp())
-    pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
+    pub = ros.small_player.publisher('small/semantic_map', OccupancyGrid)
     expect_warning(ros, ros.small, lambda: pub.publish(over),
                    f'137 = 10001 cells exceeds max_cells={SMALL_MAX_CELLS}')
-    label_map_recovers(ros, scene, ros.small, ros.small_player, '/small/semantic_map')
+    label_map_recovers(ros, scene, ros.small, ros.small_player, 'small/semantic_map')
 
 
 def test_oversized_maps_are_refused_before_any_big_allocation(model):
@@ -310,13 +310,13 @@ def test_empty_goal_means_unconditional(ros, scene):
 def test_service_before_any_map_warns_then_recovers(ros, scene):
     """(The empty grid itself: test_completer_node.) The early call is reported too, and the
     first good map is completed as usual."""
-    node, player = extra_node(ros, 'completer_early', '/early')
-    client = ros.client.create_client(GetMap, '/early/complete')
+    node, player = extra_node(ros, 'completer_early', 'early')
+    client = ros.client.create_client(GetMap, 'early/complete')
     try:
         assert client.wait_for_service(timeout_sec=TIMEOUT)
         s = expect_warning(ros, node, lambda: call(client), 'called before any valid map')
-        assert '/early/semantic_map' in s.message
-        label_map_recovers(ros, scene, node, player, '/early/semantic_map')
+        assert 'early/semantic_map' in s.message
+        label_map_recovers(ros, scene, node, player, 'early/semantic_map')
         completed = call(client).map
         assert (completed.info.width, completed.info.height) == (96, 96)
     finally:
@@ -352,7 +352,7 @@ def test_bad_input_log_lines_are_throttled_per_kind(ros, scene, capfd, monkeypat
     (the diagnostics count every one). The node's throttle runs on a clock that stands still here,
     so every repeat falls inside the period however slowly the test runs."""
     monkeypatch.setattr(ros.small, '_throttle', _Throttle(FakeClock()))
-    pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
+    pub = ros.small_player.publisher('small/semantic_map', OccupancyGrid)
     capfd.readouterr()
     before = int(ros.small.diagnostics_values()['bad_inputs'])
     for _ in range(3):
@@ -364,7 +364,7 @@ def test_bad_input_log_lines_are_throttled_per_kind(ros, scene, capfd, monkeypat
     expect_warning(ros, ros.small, lambda: pub.publish(high), 'labels must be in -1..16')
     assert int(ros.small.diagnostics_values()['bad_inputs']) == before + 4
     err = capfd.readouterr().err
-    lines = [line for line in err.splitlines() if '[completer_small]' in line]
+    lines = [line for line in err.splitlines() if f'[{ros_env.logger_name("completer_small")}]' in line]
     assert sum('data holds 10 cells' in line for line in lines) == 1, err
     assert sum('labels must be in -1..16' in line for line in lines) == 1, err
     assert all('WARN' in line for line in lines), err
@@ -384,7 +384,7 @@ def test_repeated_worker_error_logs_its_traceback_once(ros, scene, monkeypatch, 
             raise kind(text)
         return real(msg, goals)
     monkeypatch.setattr(completer, 'complete_label_msg', failing)
-    pub = ros.small_player.publisher('/small/semantic_map', OccupancyGrid)
+    pub = ros.small_player.publisher('small/semantic_map', OccupancyGrid)
     capfd.readouterr()
     errors = int(node.diagnostics_values()['errors'])
     for _, expected in list(failures):
@@ -395,7 +395,7 @@ def test_repeated_worker_error_logs_its_traceback_once(ros, scene, monkeypatch, 
                             and int(values(s)['errors']) > errors, start)
         errors = int(values(s)['errors'])
         assert expected in s.message
-    label_map_recovers(ros, scene, node, ros.small_player, '/small/semantic_map')
+    label_map_recovers(ros, scene, node, ros.small_player, 'small/semantic_map')
     err = capfd.readouterr().err
     assert err.count('Traceback') == 2, err
     assert err.count('completion failed (stamp') == 2, err  # repeats: 'completion failed again'
