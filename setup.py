@@ -27,7 +27,7 @@ setup(
     entry_points={
         'console_scripts': [
             'completer = fastmap_ros.ros.completer_node:main',
-            'bag_complete = fastmap_ros.offline.bag_complete:main',
+            'bag_complete = fastmap_ros.offline.bag_complete:script_main',
         ],
     },
 )

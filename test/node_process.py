@@ -97,6 +97,13 @@ def in_run_namespace(args) -> list:
     return [*moved, '--ros-args', *own, *ros_env.remaps()]
 
 
+def sigint_default():
+    """Popen's preexec_fn for a child that a test interrupts: SIGINT at its default. A shell runs
+    background jobs (a CI script's `pytest &`) with SIGINT ignored, children inherit that, and
+    Python then installs no KeyboardInterrupt handler: the SIGINT would be lost."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def child_env(tmp_path: Path, domain: str) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=domain, ROS_LOG_DIR=str(tmp_path / 'log'),
                AMENT_PREFIX_PATH=sys.prefix, PYTHONUNBUFFERED='1')

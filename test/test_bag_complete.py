@@ -23,7 +23,7 @@ from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from fastmap_ros.offline.batching import BatchCompleter
 from fastmap_ros.offline.goal_timeline import GoalTimeline
 from model_fixtures import make_tiny_model
-from node_process import decoy_dir, executable
+from node_process import decoy_dir, executable, sigint_default
 from node_replay import replay_through_node
 from msg_adapters import grid_info, grid_values, GridInfo
 
@@ -329,20 +329,27 @@ def test_interrupted_run_leaves_no_output(tiny_path, capsys, tmp_path, monkeypat
     assert list(tmp_path.iterdir()) == []
 
 
-def test_installed_tool_interrupted_mid_run_leaves_no_out(tiny_path, tmp_path, grid_raw, make_bags):
+def test_installed_tool_interrupted_mid_run_leaves_no_out(tmp_path, grid_raw, make_bags):
     """lib/fastmap_ros/bag_complete on a bag of large maps, SIGINT once it writes its staging
     folder beside OUT: exit 130, one line saying OUT was not written, neither OUT nor the staging
-    folder left."""
-    labels = np.full((1400, 1400), -1, np.int8)
-    labels[:, :700] = 1  # half observed floor: every window of the unknown half is work
-    msgs = [(MAP, GRID_TYPE, T0 + k * 10**9, grid_raw(labels, T0 + k * 10**9)) for k in range(8)]
+    folder left. The shipped model on one thread, 16 different maps of 1400 x 1400 cells: tens of
+    seconds of work, so the signal lands mid-run even when a loaded machine delays this test's
+    polling by seconds (8 equal maps and the tiny model took about 2 s, and two suites at once saw
+    the tool finish first)."""
+    msgs = []
+    for k in range(16):
+        labels = np.full((1400, 1400), -1, np.int8)
+        labels[:, :700] = 1  # half observed floor: every window of the unknown half is work
+        # and seen cells strewn over every window, new ones each map: no window's result is reused
+        labels[np.random.default_rng(k).random(labels.shape) < 0.02] = 1
+        msgs.append((MAP, GRID_TYPE, T0 + k * 10**9, grid_raw(labels, T0 + k * 10**9)))
     src = write_bag(tmp_path / 'big', msgs, make_bags.TS)
     out_dir = tmp_path / 'out'
     out_dir.mkdir()
-    proc = subprocess.Popen([str(executable('bag_complete')), str(src), str(out_dir / 'o.mcap'), '--model',
-                             tiny_path, '--threads', '1', '--backend', 'torch', '--no-progress'],
+    proc = subprocess.Popen([str(executable('bag_complete')), str(src), str(out_dir / 'o.mcap'),
+                             '--threads', '1', '--backend', 'torch', '--no-progress'],
                             cwd=decoy_dir(tmp_path / 'cwd'), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+                            text=True, preexec_fn=sigint_default)
     try:
         deadline = time.monotonic() + 120
         while not any(out_dir.iterdir()):  # the staging folder: reading done, maps being completed
@@ -354,9 +361,9 @@ def test_installed_tool_interrupted_mid_run_leaves_no_out(tiny_path, tmp_path, g
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, err
+    assert proc.returncode == 130, (out, err)
     assert 'Traceback' not in err and 'not written' in err and len(err.strip().splitlines()) == 1, err
-    assert '8 maps completed' not in out
+    assert 'maps completed' not in out
     assert list(out_dir.iterdir()) == []
 
 

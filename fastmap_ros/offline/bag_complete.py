@@ -17,6 +17,7 @@ itself under a hidden temporary name and renamed at the end; an existing OUT is 
 with --force.
 """
 import argparse
+import os
 import signal
 import sys
 import time
@@ -267,8 +268,7 @@ def main(argv=None) -> int:
         print(f'{ap.prog}: error: {e}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        # the staging folder is gone: a second Ctrl-C from here on must not turn exit 130 into a kill
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the staging folder is gone: nothing to stop now
         print(f'{ap.prog}: interrupted; {args.output} was not written', file=sys.stderr)
         return 130
     rate = summary.get('maps', 0) / max(summary['seconds'], 1e-9)
@@ -278,5 +278,21 @@ def main(argv=None) -> int:
     return 0
 
 
+def script_main() -> int:
+    """The installed `bag_complete`: main(), and after an interruption (130) an exit without the
+    interpreter's shutdown. The staging folder is gone and the batch threads have ended by then,
+    but a normal exit ended about one interrupted run in five killed by SIGINT (-2) instead of 130
+    (cause not found)."""
+    try:
+        code = main()
+    except KeyboardInterrupt:
+        code = 130
+    if code == 130:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(script_main())
