@@ -179,9 +179,8 @@ def test_sigint_after_service_use_exits_cleanly(node, maps):
 def test_sigint_at_the_start_up_line_exits_cleanly(tmp_path):
     """SIGINT the moment the start-up line appears, while main() still sets up the executor (a
     signal there used to end in exit 1 or an RCLError traceback): exit code 0, no traceback."""
-    proc = Process('completer', ['--ros-args', '-p', 'backend:=torch', '-p', 'threads:=1'], tmp_path)
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1')
     try:
-        proc.wait_line(STARTUP)
         code = proc.stop(signal.SIGINT)
     finally:
         proc.kill()

@@ -182,9 +182,6 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     onward = geodesic(free | region, region) if region is not None else np.zeros(free.shape)
     plan = _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
                            resolution, weights)
-    if plan.pose is None and weights.min_frontier > 1:  # only small frontiers are left: those then
-        plan = _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
-                               resolution, replace(weights, min_frontier=1))
     if plan.pose is None and robot is not None:  # no frontier: look behind the furniture
         pose = _closer_look(_hidden_by_objects(observed, labels, likelihood), free, dist, resolution, weights)
         if pose is not None:
@@ -277,7 +274,10 @@ def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weight
     ids = parts[ys, xs]
     sizes = np.bincount(ids, minlength=count + 1)
     s = np.where(np.isfinite(s), s, -np.inf)  # frontiers the robot cannot reach are out
-    keep = (sizes[ids] >= weights.min_frontier) & (s > -np.inf)
+    reachable = s > -np.inf
+    keep = (sizes[ids] >= weights.min_frontier) & reachable
+    if not keep.any():  # only small frontiers are left: those then
+        keep = reachable
     if not keep.any():
         return GoalPlan()
     ys, xs, ids, s = ys[keep], xs[keep], ids[keep], s[keep]

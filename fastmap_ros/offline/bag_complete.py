@@ -268,7 +268,6 @@ def main(argv=None) -> int:
         print(f'{ap.prog}: error: {e}', file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the staging folder is gone: nothing to stop now
         print(f'{ap.prog}: interrupted; {args.output} was not written', file=sys.stderr)
         return 130
     rate = summary.get('maps', 0) / max(summary['seconds'], 1e-9)
@@ -288,6 +287,7 @@ def script_main() -> int:
     except KeyboardInterrupt:
         code = 130
     if code == 130:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the staging folder is gone: nothing to stop now
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)
