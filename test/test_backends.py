@@ -121,6 +121,20 @@ def test_unconditional_and_mixed_goals_equal_torch(shipped, gate):
     assert torch.equal(a, b)
 
 
+def test_the_ort_backends_run_the_shipped_prior_on_onnx_runtime(shipped):
+    """The shipped model's goal prior: on ONNX Runtime with onnx and onnx-int8 (fp32 both), on torch
+    with torch, and the same probabilities to float rounding on a generated partial map."""
+    from fastmap_ros.runtime.house_prior import category_probabilities
+    from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
+    assert {k: m.prior_backend for k, m in shipped.items()} == {'torch': 'torch', 'onnx': 'onnx', 'onnx-int8': 'onnx'}
+    _, house, masks = explore_sequence(3, 200, 260)
+    labels = np.asarray(partial_labels(house, masks[1]))
+    ref = category_probabilities(shipped['torch'].prior, labels, 0.05)
+    for name in ('onnx', 'onnx-int8'):
+        got = category_probabilities(shipped[name].prior, labels, 0.05, shipped[name].prior_logits)
+        assert np.abs(got - ref).max() < 1e-4, name
+
+
 def test_dynamic_batch(shipped, gate):
     layers, observed, goals = gate
     whole = _step(shipped['onnx'], layers, observed, goals)[2]

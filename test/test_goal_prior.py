@@ -32,6 +32,25 @@ def test_features_are_the_observed_and_label_shares_of_each_block():
     assert x[0, 0, 2] == 0.0  # padding is unknown
 
 
+def test_features_equal_a_block_by_block_count_on_any_grid():
+    """The shares of each prior cell counted one block at a time, against prior_features' single
+    bincount: equal to the bit, on grids of sizes that are and are not multiples of the block,
+    with labels past the layers (observed, no layer) and below -1 (unknown)."""
+    rng = np.random.default_rng(0)
+    for shape in ((8, 8), (9, 13), (1, 1), (37, 5)):
+        labels = rng.integers(-3, 20, size=shape).astype(np.int8)
+        x = prior_features(labels)
+        h, w = prior_shape(shape)
+        want = np.zeros((17, h, w), np.float32)
+        for r in range(h):
+            for c in range(w):
+                block = labels[4 * r:4 * r + 4, 4 * c:4 * c + 4]  # cells past the edge: unknown
+                want[0, r, c] = (block >= 0).sum() / 16
+                for i in range(16):
+                    want[1 + i, r, c] = (block == 1 + i).sum() / 16
+        assert np.array_equal(x, want), shape
+
+
 def test_targets_mark_prior_cells_within_half_a_metre_of_the_goal():
     labels = np.ones((40, 40), np.int8)
     labels[20, 20] = 1 + BED

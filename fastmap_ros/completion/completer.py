@@ -157,7 +157,8 @@ class MapCompleter:
         self.threshold = threshold
         self.window_cache = WindowCache() if reuse_windows else None
         # the goal prior with the last map's result kept: a goal change or a map sent again is free
-        self.house_prior = HousePrior(self.model.prior) if self.model.prior is not None else None
+        prior = self.model.prior
+        self.house_prior = HousePrior(prior, self.model.prior_logits) if prior is not None else None
         self.likelihood = likelihood
 
     @property

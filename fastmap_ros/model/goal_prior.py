@@ -102,16 +102,28 @@ def _blocks(a: np.ndarray) -> np.ndarray:
     return a.reshape(a.shape[:-2] + (f * f,))
 
 
+def _label_shares(labels: np.ndarray, num_layers: int) -> np.ndarray:
+    """float64 (1 + num_layers, h, w): per prior cell, the share of its CELL_FACTOR^2 model cells that
+    are observed, then observed with layer i (label 1 + i). One bincount over (cell, label) pairs;
+    the cells past the far edges count as unobserved."""
+    f = CELL_FACTOR
+    H, W = labels.shape
+    h, w = prior_shape((H, W))
+    lab = np.full((h * f, w * f), -1, np.int64)
+    lab[:H, :W] = np.clip(labels, -1, num_layers + 1)  # labels past the layers count as observed only
+    cell = (np.arange(h * f)[:, None] // f) * w + np.arange(w * f)[None, :] // f
+    width = num_layers + 3  # -1 unobserved, 0 observed with no layer, 1..num_layers, num_layers + 1 other
+    counts = np.bincount((cell * width + lab + 1).ravel(), minlength=h * w * width).reshape(h, w, width)
+    shares = np.moveaxis(counts, -1, 0) / float(f * f)
+    return np.concatenate([shares[1:].sum(0, keepdims=True), shares[2:2 + num_layers]])
+
+
 def prior_features(labels: np.ndarray, num_layers: int = 16, distances: bool = False) -> np.ndarray:
     """float32 (1 + num_layers (+ 1 + num_layers with distances), h, w) input of the prior from a
     model-resolution label grid (int, -1 unknown, 0 observed with no layer, 1 + i layer i)."""
     from scipy import ndimage
-    labels = np.asarray(labels)
-    observed = labels >= 0
-    feats = [_blocks(observed).mean(-1)]
-    lab = _blocks(labels.astype(np.int16))
-    for i in range(num_layers):
-        feats.append((lab == 1 + i).mean(-1))
+    shares = _label_shares(np.asarray(labels), num_layers)
+    feats = list(shares)
     if distances:
         cell_m = 0.05 * CELL_FACTOR
         for share in feats[1:] + feats[:1]:

@@ -15,6 +15,8 @@ auto's decision is cached in `<stem>.<sha16>.g<version>.auto.json`, per thread c
 library versions and CPU (model name and the instruction-set flags that change kernels: cpu_key()),
 so a decision made on another CPU is not reused; not cached when an ORT backend failed or when the
 CPU was busy with other work during the timing (cpu_busy()): the next load measures again.
+The ORT backends also run the goal prior's U-Net on ONNX Runtime (fp32, runtime/prior_onnx.py), from
+`<stem>.<sha16>.p<version>.prior.onnx`; the torch backends run it on torch (select_prior()).
 Nothing here is required to run: any failure logs a warning and the model runs on torch.
 
 is_prepared() says whether a backend would load without exporting or measuring; prepare() does that
@@ -34,7 +36,7 @@ import time
 import numpy as np
 
 from fastmap_ros import settings
-from fastmap_ros.runtime import onnx_backend
+from fastmap_ros.runtime import onnx_backend, prior_onnx
 from fastmap_ros.runtime.onnx_backend import GRAPH_VERSION
 
 log = logging.getLogger('fastmap_ros')
@@ -118,8 +120,10 @@ def _writable(folder: str) -> bool:
 def cache_paths(model_path: str, sha: str) -> dict:
     """Where the exports of this checkpoint live: the user cache, or a folder of this user's in the
     temporary directory where that is not writable."""
-    key = f'{os.path.splitext(os.path.basename(model_path))[0]}.{sha[:16]}.g{GRAPH_VERSION}'
-    names = {'onnx': f'{key}.onnx', 'onnx-int8': f'{key}.int8.onnx', 'decision': f'{key}.auto.json'}
+    stem = f'{os.path.splitext(os.path.basename(model_path))[0]}.{sha[:16]}'
+    key = f'{stem}.g{GRAPH_VERSION}'
+    names = {'onnx': f'{key}.onnx', 'onnx-int8': f'{key}.int8.onnx', 'decision': f'{key}.auto.json',
+             'prior': f'{stem}.p{prior_onnx.PRIOR_GRAPH_VERSION}.prior.onnx'}
     folder = user_cache_dir()
     if not _writable(folder):
         folder = os.path.join(tempfile.gettempdir(), f'fastmap_ros-{os.getuid() if hasattr(os, "getuid") else 0}')
@@ -195,8 +199,8 @@ def _versions() -> str:
 
 
 def ensure_export(model, kind: str, paths: dict, sha: str, force: bool = False) -> bool:
-    """Make the cached graph of this kind ('onnx' or 'onnx-int8') unless it is there (or force).
-    -> whether it was made now."""
+    """Make the cached graph of this kind ('onnx', 'onnx-int8' or 'prior') unless it is there (or
+    force). -> whether it was made now."""
     path = paths[kind]
     if os.path.isfile(path) and not force:
         return False
@@ -205,6 +209,8 @@ def ensure_export(model, kind: str, paths: dict, sha: str, force: bool = False) 
     with onnx_backend.quiet():
         if kind == 'onnx':
             onnx_backend.export_onnx(model.tokenizer, model.transformer, path, meta)
+        elif kind == 'prior':
+            prior_onnx.export_prior(model.prior, path, meta)
         else:
             ensure_export(model, 'onnx', paths, sha)
             onnx_backend.quantize_int8(paths['onnx'], path, meta)
@@ -225,6 +231,47 @@ def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
         log.warning('fastmap: cached %s unusable (%s); exporting again', paths[kind], e)
     ensure_export(model, kind, paths, sha, force=True)
     return onnx_backend.OrtRunner(paths[kind], threads, expect, per_window=kind in PER_WINDOW)
+
+
+def load_prior_runner(model, threads: int, paths: dict, sha: str):
+    """PriorRunner on the cached prior graph, exported again (once) where it does not load."""
+    expect = {'fastmap_sha256': sha, 'fastmap_prior_graph': prior_onnx.PRIOR_GRAPH_VERSION}
+    fresh = ensure_export(model, 'prior', paths, sha)
+    try:
+        return prior_onnx.PriorRunner(paths['prior'], threads, expect)
+    except Exception as e:  # noqa: BLE001 - truncated, corrupt or foreign file
+        if fresh:
+            raise
+        log.warning('fastmap: cached %s unusable (%s); exporting again', paths['prior'], e)
+    ensure_export(model, 'prior', paths, sha, force=True)
+    return prior_onnx.PriorRunner(paths['prior'], threads, expect)
+
+
+def select_prior(model, backend: str, threads: int = None, export: bool = True):
+    """-> (name, runner) for the goal prior's U-Net of a model whose token step runs on `backend`:
+    ('onnx', PriorRunner) for the ORT backends, ('torch', None) for the torch ones and for a model
+    without a prior. export=False: only a graph already cached (a serving model is never traced).
+    Never raises: an ORT problem logs a warning and gives ('torch', None)."""
+    if model.prior is None or backend not in ORT_BACKENDS:
+        return 'torch', None
+    try:
+        import torch
+        threads = int(threads or torch.get_num_threads())
+        sha = file_sha256(model.path)
+        paths = cache_paths(model.path, sha)
+        if not export and not os.path.isfile(paths['prior']):
+            log.warning('fastmap: no cached graph of the goal prior (%s); it runs on torch', paths['prior'])
+            return 'torch', None
+        return 'onnx', load_prior_runner(model, threads, paths, sha)
+    except Exception as e:  # noqa: BLE001 - the prior runs on torch whatever went wrong here
+        log.warning('fastmap: the goal prior on ONNX Runtime failed (%s: %s); it runs on torch', type(e).__name__, e)
+        return 'torch', None
+
+
+def has_prior(model_path: str) -> bool:
+    """Whether a model file has a goal prior (from its metadata alone)."""
+    from fastmap_ros.model.checkpoint import read_metadata
+    return 'goal_prior' in json.loads(read_metadata(model_path).get('config', '{}'))
 
 
 def measure(runners: dict, n: int = GATE_WINDOWS, min_observed: float = 0.5, repeats: int = 5) -> dict:
@@ -333,10 +380,13 @@ def is_prepared(model_path: str, backend: str, threads: int) -> bool:
     try:
         sha = file_sha256(model_path)
         paths = cache_paths(model_path, sha)
+
+        def graphs(name):  # an ORT backend's graph, and the prior's where the model has one
+            return os.path.isfile(paths[name]) and (not has_prior(model_path) or os.path.isfile(paths['prior']))
         if backend in ORT_BACKENDS:
-            return os.path.isfile(paths[backend])
+            return graphs(backend)
         _, entry = _cached_decision(paths, sha, threads)
-        return bool(entry) and (entry['backend'] in TORCH_BACKENDS or os.path.isfile(paths[entry['backend']]))
+        return bool(entry) and (entry['backend'] in TORCH_BACKENDS or graphs(entry['backend']))
     except Exception:  # noqa: BLE001 - anything odd: not prepared
         return False
 
@@ -386,7 +436,7 @@ def prepare(model_path: str, backend: str, threads: int, timeout: float = 600.0,
     if chosen in TORCH_BACKENDS:
         return chosen
     if chosen in ORT_BACKENDS and os.path.isfile(cache_paths(model_path, file_sha256(model_path))[chosen]):
-        return chosen
+        return chosen  # (its prior graph too, or the prior stays on torch: select_prior says so)
     return None
 
 

@@ -2,7 +2,8 @@
 the model's 5 cm cells, the whole map in one network call, and the probabilities returned in the
 input geometry. Several goals merge by the highest probability per cell. HousePrior keeps the last
 map's probabilities (all categories), so a map sent again or a new goal on the same map costs no
-network call."""
+network call. The network runs on torch, or on whatever `logits` is given (FastMap.prior_logits: ONNX
+Runtime with the ORT backends)."""
 import hashlib
 
 import numpy as np
@@ -23,14 +24,16 @@ def _resample(stack: np.ndarray, shape: tuple, res_out: float, res_in: float) ->
 
 
 @torch.no_grad()
-def category_probabilities(module, labels: np.ndarray, resolution: float) -> np.ndarray:
+def category_probabilities(module, labels: np.ndarray, resolution: float, logits=None) -> np.ndarray:
     """float32 (categories, H, W) in 0..1: the probability that each cell lies within 0.5 m of goal
-    category c (at index c - 1) for a label grid (int, -1 unknown) of `resolution` metres a cell."""
+    category c (at index c - 1) for a label grid (int, -1 unknown) of `resolution` metres a cell.
+    logits: the network as a function of its numpy input (None: module on torch)."""
     labels = np.asarray(labels)
     shape5 = model_grid_shape(labels.shape, resolution)
     labels5 = _resample(labels, shape5, RESOLUTION_M, resolution)
-    x = torch.from_numpy(features_for(module, labels5))[None]
-    p5 = upsample(torch.sigmoid(module(x))[0].numpy(), shape5)
+    x = features_for(module, labels5)[None]
+    z = torch.from_numpy(logits(x)) if logits is not None else module(torch.from_numpy(x))
+    p5 = upsample(torch.sigmoid(z)[0].numpy(), shape5)
     return np.ascontiguousarray(_resample(p5, labels.shape, resolution, RESOLUTION_M), np.float32)
 
 
@@ -42,17 +45,18 @@ def prior_probabilities(module, labels: np.ndarray, goals, resolution: float) ->
 
 class HousePrior:
     """The goal prior of a model with its last result kept: keyed by the label grid's bytes, shape
-    and resolution, the categories all computed at once (a goal change reuses them)."""
+    and resolution, the categories all computed at once (a goal change reuses them). logits: as in
+    category_probabilities."""
 
-    def __init__(self, module):
-        self.module = module
+    def __init__(self, module, logits=None):
+        self.module, self.logits = module, logits
         self._key, self._probs = None, None
 
     def category_probabilities(self, labels: np.ndarray, resolution: float) -> np.ndarray:
         labels = np.ascontiguousarray(labels, np.int8)
         key = (labels.shape, float(resolution), hashlib.blake2b(labels.data, digest_size=16).digest())
         if key != self._key:
-            self._probs = category_probabilities(self.module, labels, resolution)
+            self._probs = category_probabilities(self.module, labels, resolution, self.logits)
             self._key = key
         return self._probs
 

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from fastmap_ros.runtime.backends import (ENV_BACKEND, is_prepared, log as backend_log, ORT_BACKENDS, prepare,
-                                          select_backend)
+                                          select_backend, select_prior)
 from fastmap_ros.runtime import fused_residual
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_context_decoder, load_goal_prior, load_model
@@ -27,7 +27,8 @@ class FastMap:
     token; otherwise it is encoded from its observed cells (unobserved ones read as empty).
     backend: where the token step (encode + transformer + softmax) runs, one of backends.BACKENDS
     ('torch', 'torch-bf16', 'onnx', 'onnx-int8', 'auto'; None: $FASTMAP_BACKEND or 'torch'); self.backend
-    says which one it got (an ONNX Runtime problem falls back to torch with a warning).
+    says which one it got (an ONNX Runtime problem falls back to torch with a warning). The goal
+    prior's U-Net runs on ONNX Runtime with the ORT backends, else on torch (self.prior_backend).
     background: when the backend needs an export or auto's measurement first, run on torch now and
     prepare it in a child process, switching once it is ready (then on_backend(name) is called);
     a start that never waits for an export (the node).
@@ -71,12 +72,14 @@ class FastMap:
                              name='fastmap_backend', daemon=True).start()
         else:
             self.backend, self._runner = select_backend(self, backend, threads)
+        self.prior_backend, self._prior_runner = select_prior(self, self.backend, self._threads)
 
     def _prepare_backend(self, backend, on_backend):
         try:
             chosen = prepare(self.path, backend, self._threads, started=self._keep_child)
             if chosen:  # auto: the child's choice, so that its measurement is not made again here
                 name, runner = select_backend(self, chosen, self._threads)
+                self.prior_backend, self._prior_runner = select_prior(self, name, self._threads, export=False)
                 self._runner, self.backend = runner, name  # the next call uses it
         except Exception as e:  # noqa: BLE001 - stay on torch
             backend_log.warning('fastmap: backend %s not prepared (%s); staying on torch', backend, e)
@@ -95,6 +98,15 @@ class FastMap:
         child = self._child
         if child is not None and child.poll() is None:
             child.kill()
+
+    def prior_logits(self, x: np.ndarray) -> np.ndarray:
+        """The goal prior's logits (1, categories, h, w) for its input x (1, C, h, w) float32, on
+        its backend (prior_backend)."""
+        runner = self._prior_runner
+        if runner is not None:
+            return runner(x)
+        with torch.no_grad():
+            return self.prior(torch.from_numpy(np.ascontiguousarray(x, np.float32))).numpy()
 
     @property
     def name(self) -> str:

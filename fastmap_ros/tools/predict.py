@@ -40,7 +40,7 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
         likelihood[s:s + batch] = g
     if model.prior is not None and likelihood_source != 'marginal' and conditional:
         # as MapCompleter does: the prior in unobserved cells, the goal drawn only where it is likely
-        house_prior = HousePrior(model.prior)
+        house_prior = HousePrior(model.prior, model.prior_logits)
         for i, goal in enumerate(goals):
             if goal < 1:
                 continue
