@@ -75,6 +75,9 @@ SETTINGS = (
     Setting('input_durability', 'volatile',
             'Input QoS durability: volatile, or transient_local for latched map publishers.',
             choices=DURABILITIES, node_only=True),
+    Setting('goal_durability', 'volatile',
+            'Goal QoS durability: volatile, or transient_local to also take a goal a latched publisher '
+            'sent before the node subscribed.', choices=DURABILITIES, node_only=True),
     Setting('publish_layers', False, 'Also publish completed_map/<layer> percent grids.'),
     Setting('window_overlap', 0.25, 'Share of overlap between neighbouring 224 x 224 model windows.',
             lo=0.0, hi=0.75, runtime=True),

@@ -30,6 +30,9 @@
     # Input QoS durability: volatile, or transient_local for latched map publishers. One of: volatile,
     # transient_local.
     input_durability: "volatile"
+    # Goal QoS durability: volatile, or transient_local to also take a goal a latched publisher sent
+    # before the node subscribed. One of: volatile, transient_local.
+    goal_durability: "volatile"
     # Also publish completed_map/<layer> percent grids.
     publish_layers: false
     # Share of overlap between neighbouring 224 x 224 model windows. Range 0.0..0.75. Settable at

@@ -12,6 +12,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from rclpy.node import NodeNameNonExistentError
+from std_msgs.msg import String
 
 import ros_env
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
@@ -486,3 +487,27 @@ def test_sigint_during_an_auto_export_leaves_no_child_process(tmp_path):
     while any(_running(k) for k in kids) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not any(_running(k) for k in kids), 'the export child outlived the node'
+
+
+def test_a_latched_goal_sent_before_the_node_started_is_taken(tmp_path, maps):
+    """goal_durability transient_local: a goal a latched publisher sent before the node subscribed
+    reaches it (the start-up line names the durability); the next map is completed for it."""
+    domain = fresh_domain()
+    early = Client(domain)
+    try:
+        early.goals.publish(String(data='bed'))  # nobody subscribes yet: only a latched goal arrives
+        proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'goal_durability:=transient_local',
+                               domain=domain)
+        try:
+            line = proc.wait_line(STARTUP)
+            assert '(transient_local; now' in line, line
+            assert 'goal: bed' in proc.wait_line('goal: ')
+            msg = label_grid(maps[2], (31, 0))
+            out = early.publish_map(msg)
+            unobserved = grid_values(msg) == -1
+            assert unobserved.any() and grid_values(out['goal_likelihood'])[unobserved].max() > 0
+        finally:
+            code = proc.stop()
+    finally:
+        early.close()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output

@@ -338,7 +338,10 @@ class CompleterNode(LifecycleNode):
             for index, topic in enumerate(self._input_topics):
                 self._keep(unsubscribe, self.create_subscription(
                     OccupancyGrid, topic, lambda msg, i=index: self._on_layer(i, msg), input_qos), self._inputs)
-        self._keep(unsubscribe, self.create_subscription(String, p['goal_topic'], self._on_goal, 10), self._inputs)
+        goal_qos = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DURABILITIES[p['goal_durability']])
+        self._keep(unsubscribe, self.create_subscription(String, p['goal_topic'], self._on_goal, goal_qos),
+                   self._inputs)
         if p['robot_pose_type'] != 'auto':
             self._subscribe_robot_pose(p['robot_pose_type'])
         else:
@@ -497,7 +500,8 @@ class CompleterNode(LifecycleNode):
             f'goal likelihood={self.completer.likelihood_in_use}, threads={p["threads"]}; '
             f'input {self.input_format} on {inputs_text} '
             f'({p["input_durability"]}), goal on {self.resolve_topic_name(self._goal_topic)} '
-            f'(now {format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot_topic} '
+            f'({p["goal_durability"]}; now {format_goal(self._goals, self.layer_names) or "none"}); '
+            f'robot pose on {self._robot_topic} '
             f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}; {self._warmup_text()}')
 
     def _warmup_text(self) -> str:
