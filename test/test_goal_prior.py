@@ -160,6 +160,32 @@ def test_goal_is_drawn_only_where_the_prior_finds_it_likely(prior_model):
         c.likelihood = 'everything'
 
 
+def test_the_goal_is_drawn_as_object_sized_blobs_where_the_prior_allows():
+    """goal_where_likely: in unseen cells a goal blob larger than GOAL_DRAW_MAX_BLOB_M2 is cleared
+    (at any resolution: the limit is in m^2), a smaller one kept unless the likelihood there is
+    below GOAL_DRAW_MIN_LIKELIHOOD; observed cells and the other layers are left as they are."""
+    from fastmap_ros.completion.completer import GOAL_DRAW_MAX_BLOB_M2, GOAL_DRAW_MIN_LIKELIHOOD, goal_where_likely
+    observed = np.zeros((100, 100), bool)
+    observed[:, :10] = True
+    probs = np.zeros((16, 100, 100), np.float32)
+    probs[1] = 0.7
+    probs[BED][:, :10] = 1.0  # a seen bed
+    probs[BED][5:25, 20:40] = 0.9  # 20 x 20 cells
+    probs[BED][40:100, 30:100] = 0.9  # 60 x 70 cells
+    probs[BED][5:15, 60:70] = 0.9  # 10 x 10 cells where the prior says no
+    likelihood = np.full((100, 100), 0.3, np.float32)
+    likelihood[5:15, 60:70] = GOAL_DRAW_MIN_LIKELIHOOD / 2
+    for res in (0.05, 0.1):
+        small, large = 400 * res * res, 4200 * res * res
+        assert small <= GOAL_DRAW_MAX_BLOB_M2 < large
+        out = goal_where_likely(probs, likelihood, observed, (BED,), res)
+        assert (out[BED][5:25, 20:40] == 0.9).all()  # object-sized: kept
+        assert not out[BED][40:, 30:].any() and not out[BED][5:15, 60:70].any()
+        assert (out[BED][:, :10] == 1.0).all() and np.array_equal(out[1], probs[1])
+    # at 0.2 m cells the 20 x 20 blob is 16 m^2: a smear, cleared
+    assert not goal_where_likely(probs, likelihood, observed, (BED,), 0.2)[BED][5:25, 20:40].any()
+
+
 def test_model_without_prior_uses_the_marginal(tmp_path, prior_model):
     bare = FastMap(make_tiny_model(tmp_path / 'tiny.safetensors'), threads=1, backend='torch')
     assert bare.prior is None

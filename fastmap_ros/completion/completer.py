@@ -10,6 +10,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import ndimage
 
 from msg_adapters import (DataLengthError, fill_grid, GeometryError, grid_info, grid_values,
                           labels_to_layers, LayerMismatchError, layers_to_labels, probs_to_percent,
@@ -87,15 +88,53 @@ def with_prior(source: str, prior, marginal, observed) -> np.ndarray:
     return np.where(observed, marginal, unseen).astype(np.float32)
 
 
-def goal_where_likely(probs, likelihood, observed, goals, threshold: float) -> np.ndarray:
+# the goal category drawn into unseen space (goal_where_likely), chosen on the val splits
+# (docs/EVALUATION.md, "Where the goal is drawn"): only where the likelihood is at least this (the
+# prior's "no") ...
+GOAL_DRAW_MIN_LIKELIHOOD = 0.02
+# ... and only as blobs of at most this area (m^2, about a large bed's): the larger ones are the
+# goal conditioning's smears along the edge of what was seen, not an object
+GOAL_DRAW_MAX_BLOB_M2 = 8.0
+
+
+def goal_where_likely(probs, likelihood, observed, goals, resolution: float, threshold: float = 0.5) -> np.ndarray:
     """probs with the goal layers cleared in unobserved cells whose goal likelihood is below
-    threshold. Goal conditioning pulls the transformer towards drawing the goal all over unseen
-    space; the goal prior knows where it is likely (and learnt that outside the home it is not)."""
+    GOAL_DRAW_MIN_LIKELIHOOD, and in every blob (8-connected unobserved cells above threshold) of a
+    goal layer larger than GOAL_DRAW_MAX_BLOB_M2. Goal conditioning pulls the transformer towards
+    drawing the goal all over unseen space: on a robot's maps of the val floors the goal it drew
+    covered whole unseen regions and bands along the outside of seen walls, a quarter of it near a
+    goal; a hidden object in a half-observed window is drawn as an object-sized blob (objmask50's
+    sSR)."""
     probs = probs.copy()
-    unlikely = ~observed & (likelihood < threshold)
+    max_cells = GOAL_DRAW_MAX_BLOB_M2 / (resolution * resolution)
     for g in goals:
+        unlikely = ~observed & (likelihood < GOAL_DRAW_MIN_LIKELIHOOD)
         probs[g][unlikely] = 0.0
+        blobs, n = ndimage.label(~observed & (probs[g] > threshold), structure=np.ones((3, 3), bool))
+        if n:
+            big = np.bincount(blobs.ravel(), minlength=n + 1) > max_cells
+            big[0] = False
+            probs[g][big[blobs]] = 0.0
     return probs
+
+
+def windows_with_prior(house_prior, source: str, probs, likelihood, layers, observed, goals):
+    """224 x 224 windows (as predict and eval complete them: probs (N, 16, 224, 224), likelihood,
+    layers and observed, goals (N,)) finished as MapCompleter finishes a map: each window with a
+    goal takes the goal prior in its unobserved cells (with_prior) and has its goal drawn only where
+    likely (goal_where_likely). Unchanged without a prior (house_prior None) or with source
+    'marginal'. -> (probs, likelihood), changed in place."""
+    if house_prior is None or source == 'marginal':
+        return probs, likelihood
+    for i, goal in enumerate(goals):
+        if goal < 1:
+            continue
+        labels = np.where(observed[i], layers_to_labels(np.asarray(layers[i], np.float32)), -1)
+        prior = house_prior.probabilities(labels, (int(goal),), RESOLUTION_M)
+        likelihood[i] = with_prior(source, prior, likelihood[i], observed[i])
+        probs[i] = goal_where_likely(np.asarray(probs[i], np.float32), likelihood[i], observed[i], (int(goal),),
+                                     RESOLUTION_M)
+    return probs, likelihood
 
 
 def _ms(t0: float) -> float:
@@ -286,7 +325,7 @@ class MapCompleter:
             # spread the likelihood into unobserved space; observed cells keep their known value
             likelihood = np.where(observed, likelihood, smooth(likelihood, self.smoothing))
         if goals and source != 'marginal':
-            probs = goal_where_likely(probs, likelihood, observed, goals, self.threshold)
+            probs = goal_where_likely(probs, likelihood, observed, goals, info.resolution, self.threshold)
         labels = layers_to_labels(probs, threshold=self.threshold)
         labels = np.where(observed, input_labels, labels).astype(np.int8)
         goal_percent = probs_to_percent(likelihood)

@@ -5,11 +5,9 @@ import os
 
 import numpy as np
 
-from msg_adapters import layers_to_labels
-
 from fastmap_ros import settings
-from fastmap_ros.completion.completer import goal_where_likely, with_prior
-from fastmap_ros.model.layers import NUM_LAYERS, RESOLUTION_M, WINDOW
+from fastmap_ros.completion.completer import windows_with_prior
+from fastmap_ros.model.layers import NUM_LAYERS, WINDOW
 from fastmap_ros.runtime.house_prior import HousePrior
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 
@@ -38,17 +36,9 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
                                       conditional=conditional)
         probs[s:s + batch] = p
         likelihood[s:s + batch] = g
-    if model.prior is not None and likelihood_source != 'marginal' and conditional:
-        # as MapCompleter does: the prior in unobserved cells, the goal drawn only where it is likely
-        house_prior = HousePrior(model.prior, model.prior_logits)
-        for i, goal in enumerate(goals):
-            if goal < 1:
-                continue
-            labels = np.where(observed[i], layers_to_labels(layers[i].astype(np.float32)), -1)
-            prior = house_prior.probabilities(labels, (int(goal),), RESOLUTION_M)
-            likelihood[i] = with_prior(likelihood_source, prior, likelihood[i], observed[i])
-            probs[i] = goal_where_likely(probs[i].astype(np.float32), likelihood[i], observed[i], (int(goal),),
-                                         0.5)
+    if model.prior is not None and conditional:  # as MapCompleter finishes a map
+        windows_with_prior(HousePrior(model.prior, model.prior_logits), likelihood_source, probs, likelihood,
+                           layers, observed, goals)
     return probs, likelihood
 
 

@@ -13,6 +13,8 @@ import numpy as np
 import torch
 
 from fastmap_ros import settings
+from fastmap_ros.completion.completer import windows_with_prior
+from fastmap_ros.runtime.house_prior import HousePrior
 
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.baselines import nearest_observed_fill, observed_only
@@ -34,9 +36,15 @@ COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR
            'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
 
 
-def model_predictor(model: FastMap, conditional: bool):
+def model_predictor(model: FastMap, conditional: bool, likelihood: str = settings.default('goal_likelihood')):
+    """The model as the node completes a map: with a goal, the goal prior's likelihood in unobserved
+    cells and the goal drawn only where it is likely (likelihood: as the goal_likelihood setting;
+    a model without a prior, or no goal token: the per-window marginal)."""
+    prior = HousePrior(model.prior, model.prior_logits) if model.prior is not None and conditional else None
+
     def run(layers, observed, goal):
         p, g = model.complete_windows(layers[None], observed[None], [goal], conditional=conditional)
+        p, g = windows_with_prior(prior, likelihood, p, g, layers[None], observed[None], [goal])
         return p[0], g[0]
     return run
 
@@ -138,7 +146,7 @@ def main(argv=None):
     ap.add_argument('--sscnav-model', default=SSCNAV_MODEL,
                     help='SSCNav (CNN): a U-Net that completes the masked map directly (row skipped if missing)')
     ap.add_argument('--decode', choices=DECODE_MODES, default='argmax')
-    settings.add_options(ap, ('threads', 'backend'))
+    settings.add_options(ap, ('threads', 'backend', 'goal_likelihood'))
     ap.add_argument('--json', default=None, help='also write the rows as JSON here')
     ap.add_argument('--quick', action='store_true',
                     help='only FastMap, its patch decoder and nearest fill (no ablation, VQ-VAE, SSCNav, ceiling rows)')
@@ -153,16 +161,20 @@ def main(argv=None):
     print(f'objmask50: {len(cases)} cases from {where} (seed {args.seed})')
     rows = {}
     model = FastMap(args.model, threads=args.threads, decode=args.decode, backend=args.backend)
-    rows['FastMap'] = evaluate(model_predictor(model, True), cases)
+    source = args.goal_likelihood
+    rows['FastMap'] = evaluate(model_predictor(model, True, source), cases)
     rows['FastMap']['size'] = _size(model)
-    print(f'FastMap row: backend {model.backend} (the default path of the node and every tool)')
+    in_use = source if model.prior is not None else 'marginal'
+    print(f'FastMap row: backend {model.backend}, goal likelihood {in_use} '
+          '(the default path of the node and every tool)')
     if model.backend != 'torch':  # the fast path side by side with the torch fp32 reference
         reference = FastMap(args.model, threads=args.threads, decode=args.decode, backend='torch')
-        rows['FastMap, torch fp32 (reference of the row above)'] = evaluate(model_predictor(reference, True), cases)
-        rows['FastMap, torch fp32 (reference of the row above)']['size'] = _size(reference)
+        name = 'FastMap, torch fp32 (reference of the row above)'
+        rows[name] = evaluate(model_predictor(reference, True, source), cases)
+        rows[name]['size'] = _size(reference)
     if model.context is not None:
         model.use_context = False
-        rows['FastMap, patch decoder only'] = evaluate(model_predictor(model, True), cases)
+        rows['FastMap, patch decoder only'] = evaluate(model_predictor(model, True, source), cases)
         rows['FastMap, patch decoder only']['size'] = _size(model)
         model.use_context = True
     if args.quick:
