@@ -265,8 +265,12 @@ def test_package_log_lines_reach_rosout(tmp_path):
     from fastmap_ros.runtime.backends import cache_paths, file_sha256
     model = tmp_path / 'model.safetensors'
     shutil.copy(DEFAULT_MODEL, model)  # a folder of its own for its cached exports
-    graph = cache_paths(str(model), file_sha256(str(model)))['onnx']
+    paths = cache_paths(str(model), file_sha256(str(model)))
+    graph = paths['onnx']
     Path(graph).write_bytes(b'not an onnx graph')
+    # the prior's graph there too (corrupt as well): the backend counts as prepared, so the node
+    # itself loads the graphs at start and logs what it finds, rather than a background child
+    Path(paths['prior']).write_bytes(b'not an onnx graph')
     domain = fresh_domain()
     client = Client(domain)
     latched = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
