@@ -66,8 +66,9 @@ def test_a_random_model_fails_the_margins(tmp_path):
 
 
 # objmask50 on 32 cases of 6 generated homes (seed 0), measured when written with the shipped model
-# (the goal likelihood: its per-window marginal; 2026-12-18 the default path gave sSR 43.8, goal
-# precision 85.5 with the context decoder, and its prior's GL@1m 15.6, below chance):
+# (the goal likelihood: its per-window marginal; 2026-12-18 the default path, goal blobs of at most
+# 8 m^2 where the prior allows, gave sSR 40.6, goal precision 84.3 with the context decoder, and the
+# prior's GL@1m 15.6, below chance):
 # context decoder GL@1m 62 (chance 21), sSR 44, goal precision 1 m 88, mIoU_masked 27; patch decoder
 # the same GL@1m and sSR, precision 75, mIoU_masked 9; nearest fill GL@1m 6, sSR 0, mIoU_masked 29;
 # the shipped file with a random transformer GL@1m 16 (below chance), sSR 16 / 38, precision 62 / 43
