@@ -218,33 +218,31 @@ def ensure_export(model, kind: str, paths: dict, sha: str, force: bool = False) 
     return True
 
 
-def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
-    """OrtRunner on the cached graph of this kind; a cached file that does not load or does not
-    name this checkpoint is exported again (once)."""
-    expect = {'fastmap_sha256': sha, 'fastmap_graph': GRAPH_VERSION}
+def _open_cached(model, kind: str, paths: dict, sha: str, open_graph):
+    """open_graph(path) on the cached graph of this kind; a cached file that does not load or does
+    not name this checkpoint is exported again (once)."""
     fresh = ensure_export(model, kind, paths, sha)
     try:
-        return onnx_backend.OrtRunner(paths[kind], threads, expect, per_window=kind in PER_WINDOW)
+        return open_graph(paths[kind])
     except Exception as e:  # noqa: BLE001 - truncated, corrupt or foreign file
         if fresh:
             raise
         log.warning('fastmap: cached %s unusable (%s); exporting again', paths[kind], e)
     ensure_export(model, kind, paths, sha, force=True)
-    return onnx_backend.OrtRunner(paths[kind], threads, expect, per_window=kind in PER_WINDOW)
+    return open_graph(paths[kind])
+
+
+def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
+    """OrtRunner on the cached graph of this kind (_open_cached)."""
+    expect = {'fastmap_sha256': sha, 'fastmap_graph': GRAPH_VERSION}
+    return _open_cached(model, kind, paths, sha, lambda path: onnx_backend.OrtRunner(
+        path, threads, expect, per_window=kind in PER_WINDOW))
 
 
 def load_prior_runner(model, threads: int, paths: dict, sha: str):
-    """PriorRunner on the cached prior graph, exported again (once) where it does not load."""
+    """PriorRunner on the cached prior graph (_open_cached)."""
     expect = {'fastmap_sha256': sha, 'fastmap_prior_graph': prior_onnx.PRIOR_GRAPH_VERSION}
-    fresh = ensure_export(model, 'prior', paths, sha)
-    try:
-        return prior_onnx.PriorRunner(paths['prior'], threads, expect)
-    except Exception as e:  # noqa: BLE001 - truncated, corrupt or foreign file
-        if fresh:
-            raise
-        log.warning('fastmap: cached %s unusable (%s); exporting again', paths['prior'], e)
-    ensure_export(model, 'prior', paths, sha, force=True)
-    return prior_onnx.PriorRunner(paths['prior'], threads, expect)
+    return _open_cached(model, 'prior', paths, sha, lambda path: prior_onnx.PriorRunner(path, threads, expect))
 
 
 def select_prior(model, backend: str, threads: int = None, export: bool = True):

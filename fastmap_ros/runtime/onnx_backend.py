@@ -171,20 +171,27 @@ def session_options(threads: int):
     return so
 
 
+def open_session(path: str, threads: int, expect: dict = None):
+    """-> (an ONNX Runtime CPU session on path, its custom metadata); ValueError where a metadata
+    entry of expect differs (a graph of another checkpoint or version)."""
+    import onnxruntime as ort
+    session = ort.InferenceSession(path, session_options(threads), providers=['CPUExecutionProvider'])
+    meta = dict(session.get_modelmeta().custom_metadata_map)
+    for k, v in (expect or {}).items():
+        if meta.get(k) != str(v):
+            raise ValueError(f'{path}: metadata {k}={meta.get(k)!r}, expected {v!r}')
+    return session, meta
+
+
 class OrtRunner:
     """The token step on one ONNX Runtime session: __call__ takes arrays or tensors and returns torch
     tensors, as FastMap's torch path does; run() works on numpy alone."""
 
     def __init__(self, path: str, threads: int, expect: dict = None, per_window: bool = False):
         """per_window: one session call per window (a graph whose result depends on its batch)."""
-        import onnxruntime as ort
         self.path = path
         self.per_window = per_window
-        self.session = ort.InferenceSession(path, session_options(threads), providers=['CPUExecutionProvider'])
-        self.meta = dict(self.session.get_modelmeta().custom_metadata_map)
-        for k, v in (expect or {}).items():
-            if self.meta.get(k) != str(v):
-                raise ValueError(f'{path}: metadata {k}={self.meta.get(k)!r}, expected {v!r}')
+        self.session, self.meta = open_session(path, threads, expect)
 
     def run(self, layers: np.ndarray, observed: np.ndarray, goals: np.ndarray, min_observed: float):
         if self.per_window and len(layers) > 1:

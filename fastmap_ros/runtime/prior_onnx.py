@@ -7,7 +7,7 @@ torch and onnx are imported only by the export; running needs only onnxruntime.
 """
 import numpy as np
 
-from fastmap_ros.runtime.onnx_backend import atomic_path, OPSET, quiet, session_options
+from fastmap_ros.runtime.onnx_backend import atomic_path, open_session, OPSET, quiet
 
 PRIOR_GRAPH_VERSION = '1'  # bump when the exported graph changes: cached exports of another version are redone
 MAX_CELLS = 8192  # the largest prior grid side the graph takes (1.6 km at 20 cm cells)
@@ -33,13 +33,8 @@ class PriorRunner:
     """The U-Net on one ONNX Runtime session: __call__(x float32 (1, C, h, w)) -> logits (1, K, h, w)."""
 
     def __init__(self, path: str, threads: int, expect: dict = None):
-        import onnxruntime as ort
         self.path = path
-        self.session = ort.InferenceSession(path, session_options(threads), providers=['CPUExecutionProvider'])
-        meta = dict(self.session.get_modelmeta().custom_metadata_map)
-        for k, v in (expect or {}).items():
-            if meta.get(k) != str(v):
-                raise ValueError(f'{path}: metadata {k}={meta.get(k)!r}, expected {v!r}')
+        self.session, _ = open_session(path, threads, expect)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return self.session.run(['logits'], {'x': np.ascontiguousarray(x, np.float32)})[0]
