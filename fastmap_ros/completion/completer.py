@@ -21,7 +21,7 @@ from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
 from fastmap_ros.model.layers import RESOLUTION_M
-from fastmap_ros.runtime.house_prior import HousePrior
+from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.runtime.tiling import complete_map, complete_maps, model_grid_shape, WindowCache
 
@@ -107,8 +107,8 @@ def goal_where_likely(probs, likelihood, observed, goals, resolution: float, thr
     sSR)."""
     probs = probs.copy()
     max_cells = GOAL_DRAW_MAX_BLOB_M2 / (resolution * resolution)
+    unlikely = ~observed & (likelihood < GOAL_DRAW_MIN_LIKELIHOOD)
     for g in goals:
-        unlikely = ~observed & (likelihood < GOAL_DRAW_MIN_LIKELIHOOD)
         probs[g][unlikely] = 0.0
         blobs, n = ndimage.label(~observed & (probs[g] > threshold), structure=np.ones((3, 3), bool))
         if n:
@@ -196,8 +196,7 @@ class MapCompleter:
         self.threshold = threshold
         self.window_cache = WindowCache() if reuse_windows else None
         # the goal prior with the last map's result kept: a goal change or a map sent again is free
-        prior = self.model.prior
-        self.house_prior = HousePrior(prior, self.model.prior_logits) if prior is not None else None
+        self.house_prior = house_prior_of(self.model)
         self.likelihood = likelihood
 
     @property

@@ -63,3 +63,9 @@ class HousePrior:
     def probabilities(self, labels: np.ndarray, goals, resolution: float) -> np.ndarray:
         """As prior_probabilities, from the kept result where the map is the last one."""
         return self.category_probabilities(labels, resolution)[[int(g) - 1 for g in goals]].max(0)
+
+
+def house_prior_of(model):
+    """A FastMap's HousePrior, its network on the model's prior backend (FastMap.prior_logits);
+    None for a model without a prior."""
+    return HousePrior(model.prior, model.prior_logits) if model.prior is not None else None

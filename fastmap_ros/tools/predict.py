@@ -8,7 +8,7 @@ import numpy as np
 from fastmap_ros import settings
 from fastmap_ros.completion.completer import windows_with_prior
 from fastmap_ros.model.layers import NUM_LAYERS, WINDOW
-from fastmap_ros.runtime.house_prior import HousePrior
+from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 
 
@@ -36,9 +36,8 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
                                       conditional=conditional)
         probs[s:s + batch] = p
         likelihood[s:s + batch] = g
-    if model.prior is not None and conditional:  # as MapCompleter finishes a map
-        windows_with_prior(HousePrior(model.prior, model.prior_logits), likelihood_source, probs, likelihood,
-                           layers, observed, goals)
+    if conditional:  # as MapCompleter finishes a map
+        windows_with_prior(house_prior_of(model), likelihood_source, probs, likelihood, layers, observed, goals)
     return probs, likelihood
 
 

@@ -14,7 +14,7 @@ import torch
 
 from fastmap_ros import settings
 from fastmap_ros.completion.completer import windows_with_prior
-from fastmap_ros.runtime.house_prior import HousePrior
+from fastmap_ros.runtime.house_prior import house_prior_of
 
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.baselines import nearest_observed_fill, observed_only
@@ -40,7 +40,7 @@ def model_predictor(model: FastMap, conditional: bool, likelihood: str = setting
     """The model as the node completes a map: with a goal, the goal prior's likelihood in unobserved
     cells and the goal drawn only where it is likely (likelihood: as the goal_likelihood setting;
     a model without a prior, or no goal token: the per-window marginal)."""
-    prior = HousePrior(model.prior, model.prior_logits) if model.prior is not None and conditional else None
+    prior = house_prior_of(model) if conditional else None
 
     def run(layers, observed, goal):
         p, g = model.complete_windows(layers[None], observed[None], [goal], conditional=conditional)
