@@ -35,13 +35,10 @@ def prior_model(tmp_path_factory):
 def exported(prior_model, tmp_path_factory):
     """-> (torch FastMap, the cache folder holding the prior graph, the graph's bytes)."""
     cache = tmp_path_factory.mktemp('prior_cache')
-    old = os.environ.get('FASTMAP_CACHE')
-    os.environ['FASTMAP_CACHE'] = str(cache)
-    try:
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv('FASTMAP_CACHE', str(cache))
         fm = FastMap(prior_model, threads=1, backend='torch')
         name, runner = backends.select_prior(fm, 'onnx', 1)
-    finally:
-        os.environ.pop('FASTMAP_CACHE') if old is None else os.environ.__setitem__('FASTMAP_CACHE', old)
     assert name == 'onnx' and isinstance(runner, prior_onnx.PriorRunner)
     with open(runner.path, 'rb') as f:
         return fm, str(cache), f.read()
