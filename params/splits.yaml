@@ -7,6 +7,10 @@ gibson:
   maps: ../shared/data/gibson/train_maps.npz
   val: [Forkland_0]
   test: [Merom_0, Onaga_0]
+  # Held out from the goal prior's training only (the tokenizer and transformer trained on it): a
+  # second floor to choose priors and the goal pose's score on. Drawn with
+  # numpy.random.default_rng(2026).choice(train floors).
+  guidance_val: [Stockman_0]
 # ProcTHOR: the houses' sorted keys, permuted with numpy.random.default_rng(seed); the first `val`
 # of the permutation are validation, the next `test` are test, the rest train.
 procthor:

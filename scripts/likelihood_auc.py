@@ -116,7 +116,7 @@ def table(rows, shares, columns) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--dataset', choices=('gibson', 'procthor'), default='gibson')
-    ap.add_argument('--split', choices=('val', 'test'), default='val')
+    ap.add_argument('--split', choices=('val', 'test', 'guidance_val'), default='val')
     ap.add_argument('--episodes', type=int, default=60)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--policy', choices=navbench.POLICIES, default='fbe')

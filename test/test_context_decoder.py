@@ -346,16 +346,25 @@ def test_splits_are_disjoint_and_deterministic(tmp_path):
     np.savez(tmp_path / 'p.npz', **{f'h_{i:03d}': np.zeros((16, 8, 8), bool) for i in range(30)})
     np.savez(tmp_path / 'g.npz', **{f'f_{i}': np.zeros((16, 8, 8), bool) for i in range(6)})
     splits = {'procthor': {'maps': str(tmp_path / 'p.npz'), 'seed': 3, 'val': 4, 'test': 5},
-              'gibson': {'maps': str(tmp_path / 'g.npz'), 'val': ['f_1'], 'test': ['f_2', 'f_4']}}
-    parts = {p: split_keys('procthor', p, splits) for p in PARTS}
-    assert [len(parts[p]) for p in PARTS] == [21, 4, 5]
+              'gibson': {'maps': str(tmp_path / 'g.npz'), 'val': ['f_1'], 'test': ['f_2', 'f_4'],
+                         'guidance_val': ['f_3']}}
+    parts = {p: split_keys('procthor', p, splits) for p in ('train', 'val', 'test')}
+    assert [len(parts[p]) for p in ('train', 'val', 'test')] == [21, 4, 5]
     assert len(set().union(*parts.values())) == 30
-    assert parts == {p: split_keys('procthor', p, splits) for p in PARTS}
+    assert parts == {p: split_keys('procthor', p, splits) for p in ('train', 'val', 'test')}
+    # no guidance floors in ProcTHOR: the prior trains on all of train
+    assert split_keys('procthor', 'guidance_val', splits) == []
+    assert split_keys('procthor', 'prior_train', splits) == parts['train']
     assert split_keys('gibson', 'train', splits) == ['f_0', 'f_3', 'f_5']
     assert split_keys('gibson', 'test', splits) == ['f_2', 'f_4']
-    # the shipped split: Forkland_0 tunes, Merom_0 and Onaga_0 report
+    # a guidance floor is in the decoder's train part and out of the prior's
+    assert split_keys('gibson', 'guidance_val', splits) == ['f_3']
+    assert split_keys('gibson', 'prior_train', splits) == ['f_0', 'f_5']
+    assert set(PARTS) == {'train', 'val', 'test', 'guidance_val', 'prior_train'}
+    # the shipped split: Forkland_0 tunes, Merom_0 and Onaga_0 report, Stockman_0 tunes the guidance
     shipped = load_splits()
     assert shipped['gibson']['val'] == ['Forkland_0'] and shipped['gibson']['test'] == ['Merom_0', 'Onaga_0']
+    assert shipped['gibson']['guidance_val'] == ['Stockman_0']
 
 
 def test_train_residual_stage_writes_snapshots_and_resumes(tmp_path):

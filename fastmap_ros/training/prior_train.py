@@ -12,10 +12,19 @@ often), each turned by a random multiple of 90 degrees and flipped, cropped to c
 cells; binary cross-entropy on the prior cells not yet seen, those outside the home (no layer in
 the true map) weighted outside_weight: the measure ranks cells inside the home, and a full weight
 outside taught the network that far from the seen region means unlikely (val AUC below chance).
+With window_share > 0, that share of a batch's items are half-observed windows instead of states:
+a WINDOW x WINDOW (11 m) square of a train floor, its 16 x 16 patches hidden object-aware as in
+objmask evaluation (every patch of one goal category present, then random patches up to a ratio),
+nothing outside the window observed: the input the prior meets in `eval` and in a window a user
+sends, where a robot's states never show it a mostly-seen room with one object hidden.
+The Gibson floors of guidance_val (params/splits.yaml) are never trained on: their states
+(generated under train/) are a second Gibson val set.
 Every `val_every` steps the AUC on the val states (the same measure as scripts/likelihood_auc.py)
 goes to RUN_DIR/train_log.jsonl and the weights to RUN_DIR/prior_step<N>.safetensors;
-RUN_DIR/prior_state.pt resumes the run.
+RUN_DIR/prior_state.pt resumes the run. With ema_decay > 0 the snapshots are a moving average of
+the weights: one val floor's AUC moves by 0.05-0.1 between raw checkpoints 50 steps apart.
 """
+import copy
 import os
 from dataclasses import dataclass
 
@@ -27,11 +36,15 @@ from fastmap_ros.model.goal_prior import build_goal_prior, GoalPriorConfig, prio
 from fastmap_ros.runtime.house_prior import category_probabilities
 from fastmap_ros.training.explore_states import floor_state_paths, load_floor_states, OUT as STATES
 from fastmap_ros.training.goal_auc import near_goal_auc
+from fastmap_ros.training.masking import make_mask, pick_goal
 from fastmap_ros.training.splits import split_floors
 from fastmap_ros.worlds.robot import World
 
 LOW_COVERAGE = 0.6
 MIN_GOAL_CELLS = 10
+WINDOW = 224  # model cells a side of a half-observed window (the completion window)
+PATCH = 16  # model cells a side of the patches a window hides
+STATES_SPLIT = {'prior_train': 'train', 'guidance_val': 'train'}  # where those parts' states are generated
 
 
 @dataclass
@@ -45,6 +58,9 @@ class PriorTrainConfig:
     outside_weight: float = 0.1  # loss weight of unseen cells outside the home
     val_every: int = 50
     val_states: int = 240  # val states per dataset (evenly spaced), for the curve
+    window_share: float = 0.0  # share of a batch's items that are half-observed windows, not states
+    window_ratio: tuple = (0.3, 0.75)  # a window's hidden share of patches, uniform in this range
+    ema_decay: float = 0.0  # > 0: validate and write an exponential moving average of the weights
     seed: int = 0
 
 
@@ -56,7 +72,8 @@ class StateSet:
         floors = split_floors(dataset, split)
         self.worlds, self.targets, self.home, self.observed, self.coverage, self.index = [], [], [], [], [], []
         for name, layers in floors.items():
-            files = [load_floor_states(p) for p in floor_state_paths(states_dir, dataset, split, name)]
+            files = [load_floor_states(p) for p in
+                     floor_state_paths(states_dir, dataset, STATES_SPLIT.get(split, split), name)]
             if not sum(len(f[0]) for f in files):
                 continue
             obs = np.concatenate([f[0] for f in files])
@@ -84,6 +101,41 @@ class StateSet:
         weight = (x[0] < 0.5) * np.where(self.home[k], 1.0, outside_weight)
         return x, self.targets[k], weight.astype(np.float32)
 
+    def window_inputs(self, rng, ratio: float, outside_weight: float = 1.0):
+        """(features, targets, loss weights) as inputs() of a half-observed window of a random floor:
+        a WINDOW square (patch-aligned, at least a quarter of it inside the home) whose patches
+        holding one present goal category, then random ones up to `ratio`, are hidden."""
+        k = int(rng.integers(len(self.worlds)))
+        w = self.worlds[k]
+        H, W = w.shape
+        labels = np.zeros((max(H, WINDOW), max(W, WINDOW)), w.labels.dtype)  # outside the floor: no layer
+        labels[:H, :W] = w.labels
+        inside = labels > 0
+        for _ in range(20):
+            y0 = PATCH * int(rng.integers((labels.shape[0] - WINDOW) // PATCH + 1))
+            x0 = PATCH * int(rng.integers((labels.shape[1] - WINDOW) // PATCH + 1))
+            if inside[y0:y0 + WINDOW, x0:x0 + WINDOW].mean() >= 0.25:
+                break
+        win = labels[y0:y0 + WINDOW, x0:x0 + WINDOW].astype(np.int64)
+        side = WINDOW // PATCH
+        patches = win.reshape(side, PATCH, side, PATCH).transpose(0, 2, 1, 3).reshape(side * side, -1)
+        presence = np.stack([(patches == 1 + c).any(1) for c in range(16)], 1)
+        goal = pick_goal(np.bincount(win.ravel(), minlength=17)[1:], rng)
+        hidden = make_mask(presence, ratio, goal, rng).reshape(side, side)
+        hidden = np.repeat(np.repeat(hidden, PATCH, 0), PATCH, 1)
+        x = prior_features(np.where(hidden, -1, win), distances=self.distances)
+        f = WINDOW // x.shape[-1]
+        sl = np.s_[y0 // f:(y0 + WINDOW) // f, x0 // f:(x0 + WINDOW) // f]
+        h, wd = x.shape[-2:]
+        targets = np.zeros((self.targets[k].shape[0], h, wd), bool)
+        home = np.zeros((h, wd), bool)
+        t = self.targets[k][(slice(None),) + sl]
+        targets[:, :t.shape[1], :t.shape[2]] = t
+        hm = self.home[k][sl]
+        home[:hm.shape[0], :hm.shape[1]] = hm
+        weight = (x[0] < 0.5) * np.where(home, 1.0, outside_weight)
+        return x, targets, weight.astype(np.float32)
+
 
 def _augment(arrays, rng, crop):
     """The same random rot90, flip and crop (zero padding) of (C, h, w) arrays."""
@@ -107,9 +159,12 @@ def batch(sets, rng, tc: PriorTrainConfig):
     xs, ys, ms = [], [], []
     for b in range(tc.batch):
         s = sets[b % len(sets)]
-        p = np.where(s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
-        j = int(rng.choice(len(s), p=p / p.sum()))
-        x, y, m = s.inputs(j, tc.outside_weight)
+        if tc.window_share > 0 and rng.random() < tc.window_share:
+            x, y, m = s.window_inputs(rng, float(rng.uniform(*tc.window_ratio)), tc.outside_weight)
+        else:
+            p = np.where(s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
+            j = int(rng.choice(len(s), p=p / p.sum()))
+            x, y, m = s.inputs(j, tc.outside_weight)
         x, y, m = _augment([x, y, m[None]], rng, tc.crop)
         xs.append(x)
         ys.append(y)
@@ -151,18 +206,25 @@ def train_prior(run_dir: str, log, steps_iter, save_state, load_state, tc: Prior
                 cfg: GoalPriorConfig = GoalPriorConfig(), states_dir: str = STATES):
     """-> (module, path of the last step's weights file). Resumes from RUN_DIR/prior_state.pt."""
     from fastmap_ros.model.checkpoint import write_model_file
-    sets = [StateSet(d, 'train', states_dir, cfg.distance_features) for d in ('gibson', 'procthor')]
+    sets = [StateSet(d, 'prior_train', states_dir, cfg.distance_features) for d in ('gibson', 'procthor')]
     train_sets = [s for s in sets if len(s)]
     if not train_sets:
         raise SystemExit(f'no exploration states under {states_dir}: run python -m fastmap_ros states first')
     val_sets = {d: StateSet(d, 'val', states_dir, cfg.distance_features) for d in ('gibson', 'procthor')}
+    guidance = StateSet('gibson', 'guidance_val', states_dir, cfg.distance_features)
+    if len(guidance):
+        val_sets['gibson_guidance'] = guidance
     print('train states: ' + ', '.join(f'{len(s)} on {len(s.worlds)} floors' for s in train_sets)
           + '; val states: ' + ', '.join(f'{d} {len(s)}' for d, s in val_sets.items()))
     torch.manual_seed(tc.seed)
     module = build_goal_prior(cfg.to_dict())
     opt = torch.optim.AdamW(module.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
     state_path = os.path.join(run_dir, 'prior_state.pt')
-    start, _ = load_state(state_path, {'prior': module}, opt)
+    modules = {'prior': module}
+    if tc.ema_decay > 0:
+        modules['prior_ema'] = copy.deepcopy(module)
+    start, _ = load_state(state_path, modules, opt)
+    kept = modules.get('prior_ema', module)  # the weights validated and written
     rng = np.random.default_rng([tc.seed, start])
     module.train()
     out = None
@@ -172,16 +234,20 @@ def train_prior(run_dir: str, log, steps_iter, save_state, load_state, tc: Prior
         opt.zero_grad()
         loss.backward()
         opt.step()
+        if kept is not module:
+            with torch.no_grad():
+                for a, p in zip(kept.parameters(), module.parameters()):
+                    a.lerp_(p, 1.0 - tc.ema_decay)
         bar.set_postfix(loss=f'{loss.item():.4f}')
         if step % tc.val_every == 0 or step == tc.steps:
             record = {'stage': 'prior', 'step': step, 'loss': loss.item()}
             for d, s in val_sets.items():
                 if len(s):
-                    record.update({f'{d}_{k}': v for k, v in validate(module, s, tc.val_states).items()})
+                    record.update({f'{d}_{k}': v for k, v in validate(kept, s, tc.val_states).items()})
             log(run_dir, record)
             print(record)
             out = os.path.join(run_dir, f'prior_step{step}.safetensors')
-            write_model_file(out, {f'prior.{k}': v.detach().contiguous() for k, v in module.state_dict().items()},
+            write_model_file(out, {f'prior.{k}': v.detach().contiguous() for k, v in kept.state_dict().items()},
                              'fastmap-prior/1', {'goal_prior': cfg.to_dict()}, {'step': step})
-            save_state(state_path, step, {'prior': module}, opt, {'rng_step': step})
-    return module, out
+            save_state(state_path, step, modules, opt, {'rng_step': step})
+    return kept, out

@@ -1,5 +1,7 @@
 """The one place the data splits live (params/splits.yaml): which Gibson floors and ProcTHOR houses
-train the decoder, which tune it (val) and which are only reported (test)."""
+train the decoder, which tune it (val) and which are only reported (test). Two more parts for the
+goal prior: guidance_val (train floors the goal prior never trains on: more floors to choose priors
+and the goal pose's score on) and prior_train (train without them)."""
 import os
 
 import numpy as np
@@ -9,7 +11,7 @@ from fastmap_ros.model.config import PARAMS_DIR
 from fastmap_ros.training.data import load_floors
 
 SPLITS_FILE = os.path.join(PARAMS_DIR, 'splits.yaml')
-PARTS = ('train', 'val', 'test')
+PARTS = ('train', 'val', 'test', 'guidance_val', 'prior_train')
 DATASETS = ('gibson', 'procthor')
 
 
@@ -28,6 +30,11 @@ def split_keys(dataset: str, part: str, splits: dict = None, maps: str = None) -
     if dataset not in DATASETS or part not in PARTS:
         raise ValueError(f'dataset must be one of {DATASETS} and part one of {PARTS}')
     s = (splits or load_splits())[dataset]
+    guidance = sorted(s.get('guidance_val') or [])
+    if part == 'guidance_val':
+        return guidance
+    if part == 'prior_train':
+        return [k for k in split_keys(dataset, 'train', splits, maps) if k not in guidance]
     keys = _keys(maps or s['maps'])
     if dataset == 'gibson':
         held = set(s['val']) | set(s['test'])

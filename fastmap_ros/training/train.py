@@ -341,6 +341,8 @@ def main(argv=None):
                          'sscnav: the SSCNav U-Net comparison model (no --init); '
                          'prior: the house-scale goal prior, added to a copy of --init')
     ap.add_argument('--steps', type=int, default=None, help='--stage prior: training steps (default: its config)')
+    ap.add_argument('--prior-option', action='append', default=[], metavar='KEY=VALUE',
+                    help='--stage prior: a PriorTrainConfig field (training/prior_train.py), e.g. window_share=0.3')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
     ap.add_argument('--init', default=None,
                     help='fine-tune: take the tokenizer and the starting transformer from this model file '
@@ -444,20 +446,34 @@ def _train(args):
     print(f'wrote {out}')
 
 
+def _prior_options(options) -> dict:
+    """['window_share=0.3', ...] -> {field: value}, each cast to the type of the field's default."""
+    from fastmap_ros.training.prior_train import PriorTrainConfig
+    defaults = PriorTrainConfig()
+    out = {}
+    for item in options:
+        key, sep, value = item.partition('=')
+        if not sep or not hasattr(defaults, key):
+            raise SystemExit(f'--prior-option {item}: KEY=VALUE with KEY a PriorTrainConfig field')
+        default = getattr(defaults, key)
+        out[key] = tuple(float(v) for v in value.split(',')) if isinstance(default, tuple) else type(default)(value)
+    return out
+
+
 def _train_prior(args, t0):
     """Train (or resume) the goal prior, pick the snapshot with the best val AUC below 60% coverage
-    (mean of the datasets), and write --init's model with it as a part."""
+    (mean of the val sets), and write --init's model with it as a part."""
     from fastmap_ros.model.checkpoint import load_goal_prior, read_metadata
     from fastmap_ros.training.prior_train import PriorTrainConfig, train_prior
     if not args.init:
         raise SystemExit('--stage prior needs --init MODEL (the model file the prior is added to)')
-    tc = PriorTrainConfig(**({'steps': args.steps} if args.steps else {}))
+    tc = PriorTrainConfig(**({'steps': args.steps} if args.steps else {}), **_prior_options(args.prior_option))
     train_prior(args.run_dir, _log, _steps, _save_state, _load_state, tc)
     best, best_score = None, -1.0
     with open(os.path.join(args.run_dir, 'train_log.jsonl')) as f:
         for line in f:
             r = json.loads(line)
-            scores = [r[k] for k in ('gibson_auc_low', 'procthor_auc_low') if r.get(k) is not None]
+            scores = [v for k, v in r.items() if k.endswith('_auc_low') and v is not None]
             if r.get('stage') == 'prior' and scores and np.mean(scores) > best_score:
                 best, best_score = r['step'], float(np.mean(scores))
     snapshot = os.path.join(args.run_dir, f'prior_step{best}.safetensors')

@@ -1,0 +1,111 @@
+"""The goal prior's training inputs (fastmap_ros.training.prior_train): a robot's states and
+half-observed windows, on generated homes; the guidance floors stay out of training."""
+import os
+
+import numpy as np
+import pytest
+
+from fastmap_ros.training import explore_states, prior_train, splits
+from fastmap_ros.training.train import _prior_options
+from fastmap_ros.worlds.exploration import ExploreSettings
+from fastmap_ros.worlds.homes import synthetic_home
+from fastmap_ros.worlds.robot import World
+
+
+@pytest.fixture(scope='module')
+def homes():
+    return {f'home_{i}': synthetic_home(seed=i, height=256, width=288)[0] for i in range(3)}
+
+
+@pytest.fixture(scope='module')
+def state_files(tmp_path_factory, homes):
+    """States of home_0 and home_1 under train/, and a split table that holds home_1 out of the prior."""
+    root = tmp_path_factory.mktemp('states')
+    np.savez(root / 'g.npz', **homes)
+    table = {'gibson': {'maps': str(root / 'g.npz'), 'val': ['home_2'], 'test': [], 'guidance_val': ['home_1']},
+             'procthor': {'maps': str(root / 'g.npz'), 'seed': 0, 'val': 0, 'test': 0}}
+    for name in ('home_0', 'home_1'):
+        found = explore_states.floor_states(World(name, homes[name]), 1, seed=0, s=ExploreSettings(budget_m=15.0))
+        path = explore_states.state_path(str(root), 'gibson', 'train', name)
+        os.makedirs(os.path.dirname(path), exist_ok=True)
+        np.savez_compressed(path, **found)
+    return str(root), table
+
+
+@pytest.fixture
+def states_dir(state_files, monkeypatch):
+    root, table = state_files
+    monkeypatch.setattr(splits, 'load_splits', lambda *a, **k: table)
+    return root
+
+
+def test_the_guidance_floor_is_a_val_set_and_not_trained_on(states_dir):
+    train = prior_train.StateSet('gibson', 'prior_train', states_dir)
+    guidance = prior_train.StateSet('gibson', 'guidance_val', states_dir)
+    assert [w.name for w in train.worlds] == ['home_0'] and len(train) > 0
+    assert [w.name for w in guidance.worlds] == ['home_1'] and len(guidance) > 0
+
+
+def test_a_window_hides_one_goal_category_and_half_its_patches(states_dir):
+    s = prior_train.StateSet('gibson', 'prior_train', states_dir)
+    rng = np.random.default_rng(1)
+    side = prior_train.WINDOW // 4  # prior cells a side
+    for _ in range(10):
+        x, y, m = s.window_inputs(rng, 0.5, 0.1)
+        assert x.shape[1:] == y.shape[1:] == m.shape == (side, side)
+        observed = x[0]
+        assert 0.3 < observed.mean() < 0.7  # about half the patches hidden (plus the goal's)
+        assert (m[observed >= 0.5] == 0).all() and (m[observed < 0.5] > 0).any()
+        # a goal category present in the window's truth is hidden entirely: some category with
+        # targets under the hidden cells has no observed share at all
+        present = [c for c in range(1, 16) if y[c - 1].any()]
+        assert any(x[1 + c].sum() == 0 and y[c - 1][observed < 0.5].any() for c in present)
+        # the targets lie where the features do: a cell seen holding category c is near c
+        for c in range(1, 16):
+            assert y[c - 1][x[1 + c] > 0].all()
+
+
+def test_a_batch_of_windows_only_when_window_share_is_one(states_dir):
+    s = prior_train.StateSet('gibson', 'prior_train', states_dir)
+    rng = np.random.default_rng(0)
+    tc = prior_train.PriorTrainConfig(batch=4, crop=64, window_share=1.0)
+    x, y, m = prior_train.batch([s], rng, tc)
+    assert x.shape == (4, 34, 64, 64) and y.shape == (4, 15, 64, 64) and m.shape == (4, 1, 64, 64)
+    # a window is 56 prior cells a side: the crop's far rows are padding with no weight
+    assert (m[:, :, 56:] == 0).all() and (m[:, :, :, 56:] == 0).all()
+    tc = prior_train.PriorTrainConfig(batch=4, crop=64, window_share=0.0)
+    x, y, m = prior_train.batch([s], rng, tc)
+    assert (m[:, :, 56:] > 0).any() or (m[:, :, :, 56:] > 0).any()  # states span the whole home
+
+
+def test_prior_options_take_the_type_of_each_field():
+    assert _prior_options(['window_share=0.3', 'steps=40', 'window_ratio=0.2,0.6']) == {
+        'window_share': 0.3, 'steps': 40, 'window_ratio': (0.2, 0.6)}
+    with pytest.raises(SystemExit, match='PriorTrainConfig field'):
+        _prior_options(['no_such_field=1'])
+    with pytest.raises(SystemExit):
+        _prior_options(['window_share'])
+
+
+def _run(run_dir, tc, states_dir):
+    from fastmap_ros.training.train import _load_state, _log, _save_state, _steps
+    os.makedirs(run_dir, exist_ok=True)
+    return prior_train.train_prior(str(run_dir), _log, lambda *a: _steps(*a, show=False), _save_state, _load_state,
+                                   tc, states_dir=states_dir)
+
+
+def test_with_ema_the_snapshot_is_the_moving_average_not_the_last_weights(states_dir, tmp_path):
+    import torch
+    from safetensors.torch import load_file
+    tc = prior_train.PriorTrainConfig(steps=3, batch=2, crop=32, val_every=3, val_states=2, ema_decay=0.5)
+    _, snapshot = _run(tmp_path / 'ema', tc, states_dir)
+    state = torch.load(tmp_path / 'ema' / 'prior_state.pt', weights_only=True)
+    written = {k[len('prior.'):]: v for k, v in load_file(snapshot).items()}
+    assert all(torch.equal(written[k], v) for k, v in state['prior_ema'].items())
+    assert any(not torch.equal(written[k], v) for k, v in state['prior'].items())
+    # without it, the snapshot is the trained weights
+    _, snapshot = _run(tmp_path / 'raw', prior_train.PriorTrainConfig(steps=3, batch=2, crop=32, val_every=3,
+                                                                      val_states=2), states_dir)
+    state = torch.load(tmp_path / 'raw' / 'prior_state.pt', weights_only=True)
+    written = {k[len('prior.'):]: v for k, v in load_file(snapshot).items()}
+    assert 'prior_ema' not in state and all(torch.equal(written[k], v) for k, v in state['prior'].items())
