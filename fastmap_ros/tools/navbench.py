@@ -218,7 +218,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m fastmap_ros navbench', description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--dataset', choices=('gibson', 'procthor'), default='gibson')
-    ap.add_argument('--split', choices=('test', 'val', 'guidance_val'), default='test')
+    ap.add_argument('--split', choices=('test', 'val', 'guidance_val'), default='test',
+                    help='params/splits.yaml part: test reports; val and guidance_val (Gibson floors held '
+                         'out from the goal prior only) choose')
     ap.add_argument('--data', default=None, help=f'maps .npz (default: {DATA})')
     ap.add_argument('--episodes', type=int, default=50)
     ap.add_argument('--seed', type=int, default=0)

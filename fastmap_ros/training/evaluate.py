@@ -25,7 +25,7 @@ from fastmap_ros.model.layers import GRID, NUM_LAYERS, PATCH
 from fastmap_ros.model.sscnav_unet import SSCNAV_MODEL, load_unet
 from fastmap_ros.model.tokenizer import patches_to_map
 from fastmap_ros.training.metrics import ObjMaskMetrics
-from fastmap_ros.training.splits import DATASETS, PARTS, split_floors
+from fastmap_ros.training.splits import DATASETS, split_floors
 
 # trained like the default but with random masks only and no goal token (not installed with the wheel)
 ABLATION_MODEL = os.path.join(WEIGHTS_DIR, 'ablation', 'fastmap_wo_obmask.safetensors')
@@ -134,7 +134,8 @@ def main(argv=None):
     ap.add_argument('--floors', default=None,
                     help="comma-separated floors of --maps ('all' for every floor); default: --dataset's --split")
     ap.add_argument('--dataset', choices=DATASETS, default='gibson', help='params/splits.yaml dataset')
-    ap.add_argument('--split', choices=PARTS, default='test',
+    # not guidance_val: the transformer trained on those floors (they are held out from the goal prior only)
+    ap.add_argument('--split', choices=('train', 'val', 'test'), default='test',
                     help='params/splits.yaml part (test: report only; val: for tuning)')
     ap.add_argument('--cases', type=int, default=300)
     ap.add_argument('--seed', type=int, default=0)
