@@ -94,6 +94,11 @@
     # likelihood summed over the cells nearer to it than to any other frontier). One of: max, mean,
     # region. Settable at runtime.
     goal_gain_stat: "region"
+    # Goal pose score: metres of path added to a frontier within 3 m of the goal pose the robot was
+    # sent to last, so that a re-plan which ranks another frontier a little higher does not turn it
+    # back (with a short sensor the guided robot turned back and forth); 0: no commitment. Range
+    # 0.0..100.0. Settable at runtime.
+    goal_commit_m: 8.0
     # Goal pose score: weight of the path length (over known and predicted free cells) from a frontier
     # on to the most likely goal region, against the path from the robot (weight 1). Range 0.0..10.0.
     # Settable at runtime.

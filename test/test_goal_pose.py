@@ -241,6 +241,25 @@ def test_a_flat_or_faint_likelihood_gives_the_nearest_frontier_as_fbe_does():
     assert plan_goal(observed, labels, sure, [CHAIR], RES, robot).pose.col == 59
 
 
+def test_the_robot_keeps_its_way_unless_another_frontier_is_clearly_better():
+    observed, labels, robot = _two_frontier_corridor()
+    flat = np.zeros(labels.shape, np.float32)
+    on_the_right = (6, 58)  # sent to the far (right) end last
+    assert plan_goal(observed, labels, flat, [CHAIR], RES, robot).pose.col == 20
+    kept = plan_goal(observed, labels, flat, [CHAIR], RES, robot, previous=on_the_right)
+    assert kept.pose.col == 59 and kept.candidates[0] is kept.pose
+    assert math.isclose(kept.pose.score, 8.0 - kept.pose.distance_m, abs_tol=1e-4)  # goal_commit_m 8 by default
+    assert plan_goal(observed, labels, flat, [CHAIR], RES, robot, ScoreWeights(commit_m=0.0),
+                     previous=on_the_right).pose.col == 20
+    # a previous pose more than 3 m from every candidate commits to nothing
+    far = (50, 40)  # 4.8 m from both ends
+    assert plan_goal(observed, labels, flat, [CHAIR], RES, robot, previous=far).pose.col == 20
+    # a frontier with the goal likely behind it is worth more than the way the robot was going
+    sure = np.zeros(labels.shape, np.float32)
+    sure[:, :20] = 0.9
+    assert plan_goal(observed, labels, sure, [CHAIR], RES, robot, previous=on_the_right).pose.col == 20
+
+
 def test_only_small_frontiers_left_are_still_driven_to():
     """A frontier below min_frontier cells is ignored while bigger ones exist, and is the pose when
     it is all that is left (not "nowhere to go" with unseen space in reach)."""

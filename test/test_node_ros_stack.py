@@ -223,6 +223,41 @@ def test_goal_pose_hysteresis_and_goal_status(tmp_path, maps):
     assert code == 0 and 'Traceback' not in proc.output, proc.output
 
 
+def corridor(width=200):
+    """A 1 m x 10 m corridor seen from column 40 to 159, unknown at both ends."""
+    labels = np.full((20, width), 1, np.int8)
+    labels[:, :40] = labels[:, 160:] = -1
+    return labels
+
+
+def test_the_goal_pose_keeps_the_robot_on_its_way(tmp_path):
+    """goal_commit_m: a re-plan that finds another frontier a little nearer keeps the pose the robot
+    was sent to; with goal_commit_m 0 it turns back (goal_gain_m 0: the path alone ranks)."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', 'goal_gain_m:=0.0',
+                           'robot_pose_timeout_s:=0.0')
+    client = Client(proc.domain, diagnostics=True)
+    goals = Goals(client)
+    try:
+        labels = corridor()
+        goals.send_robot(7.0, 0.5)  # column 140: the right end is 1 m away, the left one 5 m
+        client.publish_map(label_grid(labels, (71, 0)))
+        first = goals.status_for((71, 0))
+        assert first['state'] == 'exploring' and first['x'] > 7.5, first
+        goals.send_robot(4.5, 0.5)  # column 90: now the left end is the nearer, by 1 m
+        client.publish_map(label_grid(labels, (72, 0)))
+        kept = goals.status_for((72, 0))
+        assert kept['x'] > 7.5, kept
+        assert client.set_parameters('completer', goal_commit_m=0.0)[0].successful
+        client.publish_map(label_grid(labels, (73, 0)))
+        turned = goals.status_for((73, 0))
+        assert turned['x'] < 2.5 and turned['goal_pose_sent'], turned
+        assert client.set_parameters('completer', goal_commit_m=-1.0)[0].successful is False
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
 def test_completed_occupancy_for_rviz_and_nav2(tmp_path, maps, model):
     """completed_occupancy: 0 free, 100 occupied, -1 unknown, the input's header and geometry, equal to
     msg_adapters.labels_to_occupancy of the same completion; thresholds are runtime parameters."""

@@ -13,7 +13,9 @@ towards +row) facing the expected goal.
   frontier ('region', the default), or the highest ('max') or mean ('mean') likelihood of the
   unobserved cells within radius_m; its score is gain_m * gain - path length in metres (shortest
   8-connected path over free cells from the robot).
-  A frontier's candidate is its best-scoring cell; candidates are ranked by score.
+  A frontier's candidate is its best-scoring cell; candidates are ranked by score. Given the cell
+  of the pose the robot was sent to last (previous), a candidate within COMMIT_RADIUS_M of it gets
+  commit_m metres more, so that the robot keeps its way unless another frontier is clearly better.
 - Without a robot cell the path lengths are measured from the most likely goal region (the
   unobserved cells at half the peak likelihood or more around the peak): the pose is that region's
   reachable border.
@@ -37,6 +39,7 @@ FLOOR = 1  # label value of the floor layer (layer 0)
 # the area (m^2) within 0.5 m of one goal object, roughly: a chair's is about 2, a bed's about 7;
 # a region whose likelihood sums to this holds the goal with chance 1 - 1/e
 GOAL_AREA_M2 = 2.0
+COMMIT_RADIUS_M = 3.0  # a candidate this near the previous pose continues the robot's way
 
 
 @dataclass(frozen=True)
@@ -46,6 +49,7 @@ class ScoreWeights:
     radius_m: float = settings.default('goal_gain_radius_m')  # a frontier's gain: unobserved cells this near
     goal_dist: float = settings.default('goal_path_weight')  # weight of the path on to the likely goal region
     gain_stat: str = settings.default('goal_gain_stat')  # 'max' or 'mean' likelihood of the unobserved cells near
+    commit_m: float = settings.default('goal_commit_m')  # metres a candidate near the previous pose is worth
     approach_m: float = 0.5  # a seen goal: the pose lies within this distance of it
     min_frontier: int = 3  # frontiers of fewer cells are ignored
     max_candidates: int = 20  # ranked candidates returned
@@ -57,7 +61,7 @@ class ScoreWeights:
 
 # the settings (fastmap_ros.settings) the score reads, and the ScoreWeights field each one sets
 SETTING_FIELDS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist',
-                  'goal_gain_stat': 'gain_stat'}
+                  'goal_gain_stat': 'gain_stat', 'goal_commit_m': 'commit_m'}
 
 
 @dataclass
@@ -147,12 +151,13 @@ def _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights):
 
 
 def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None,
-              weights: ScoreWeights = ScoreWeights()) -> GoalPlan:
+              weights: ScoreWeights = ScoreWeights(), previous=None) -> GoalPlan:
     """The goal pose and ranked frontier candidates (see the module's docstring).
 
     observed bool (H, W); labels int (H, W) in the label convention (completed, or partial with -1);
     likelihood float (H, W) 0..1 (or 0..100 int8 percent, scaled); goals: goal layer indices (empty:
-    no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None."""
+    no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None;
+    previous: (row, col) of the frontier pose the robot was sent to last, or None."""
     goals = tuple(int(g) for g in goals)
     if not goals:
         return GoalPlan()
@@ -182,11 +187,26 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     onward = geodesic(free | region, region) if region is not None else np.zeros(free.shape)
     plan = _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
                            resolution, weights)
+    plan = _commit(plan, previous, resolution, weights.commit_m)
     if plan.pose is None and robot is not None:  # no frontier: look behind the furniture
         pose = _closer_look(_hidden_by_objects(observed, labels, likelihood), free, dist, resolution, weights)
         if pose is not None:
             plan = GoalPlan(pose, [pose])
     return plan
+
+
+def _commit(plan: GoalPlan, previous, resolution: float, commit_m: float) -> GoalPlan:
+    """The candidates re-ranked with commit_m added to those within COMMIT_RADIUS_M of previous."""
+    if previous is None or commit_m <= 0 or not plan.candidates:
+        return plan
+    near = [math.hypot(c.row - previous[0], c.col - previous[1]) * resolution <= COMMIT_RADIUS_M
+            for c in plan.candidates]
+    if not any(near):
+        return plan
+    scored = [replace(c, score=c.score + commit_m) if n else c for c, n in zip(plan.candidates, near)]
+    order = sorted(range(len(scored)), key=lambda i: -scored[i].score)  # stable: ties keep their rank
+    ranked = [scored[i] for i in order]
+    return GoalPlan(ranked[0], ranked)
 
 
 def _hidden_by_objects(observed, labels, likelihood) -> np.ndarray:
@@ -334,11 +354,13 @@ def world_to_cell(info, x: float, y: float) -> tuple:
     return gy / info.resolution - 0.5, gx / info.resolution - 0.5
 
 
-def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights()) -> GoalPlan:
+def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights(), previous_xy=None) -> GoalPlan:
     """plan_goal on a fastmap_ros.completion.completer.CompletionResult (its published grids);
-    robot_xy: the robot's (x, y) in the map's frame, or None."""
+    robot_xy: the robot's (x, y) in the map's frame, or None; previous_xy: the frontier pose sent
+    last, (x, y) in that frame, or None."""
     robot = world_to_cell(result.info, *robot_xy) if robot_xy is not None else None
+    previous = world_to_cell(result.info, *previous_xy) if previous_xy is not None else None
     # the likelihood before rounding to percent: small probabilities still rank
     likelihood = result.goal_probability if result.goal_probability is not None else result.goal_percent
     return plan_goal(result.observed, result.labels, likelihood, result.goals,
-                     result.info.resolution, robot, weights)
+                     result.info.resolution, robot, weights, previous)

@@ -824,7 +824,10 @@ class CompleterNode(LifecycleNode):
         status = {'state': 'none', 'goal': format_goal(result.goals, self.layer_names)}
         if result.goals:
             robot, use = self._robot_cell(result.info, header.frame_id)
-            plan = plan_for_result(result, robot, weights)
+            sent = self._sent_goal
+            # commitment to the frontier pose sent last (goal_commit_m), for the same goals
+            previous = sent[2:] if sent is not None and sent[0] == result.goals and sent[1] == 'exploring' else None
+            plan = plan_for_result(result, robot, weights, previous)
             poses = PoseArray(header=header, poses=[self._pose(result.info, c) for c in plan.candidates])
             self._guidance['frontiers'].publish(poses)
             status['robot_pose'] = use

@@ -103,7 +103,7 @@ def _plans(policy, agents, completer, weights, context):
             likelihood = np.zeros(labels.shape, np.float32)
             labels[box] = r.labels
             likelihood[box] = r.goal_probability
-            out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights))
+            out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights, a.target))
         return out
     out = []
     for a in agents:
@@ -137,6 +137,7 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
             return agents
         for a, plan in zip(active, _plans(policy, active, completer, weights, context)):
             a.plans += 1
+            a.target = (plan.pose.row, plan.pose.col) if plan.pose is not None and not plan.goal_seen else None
             moved = a.move_to((plan.pose.row, plan.pose.col)) if plan.pose is not None else 0.0
             if plan.pose is None or moved == 0.0 and not a.done:
                 a.done = True  # nowhere to go, or stuck
@@ -258,7 +259,7 @@ def main(argv=None):
     print(f'{args.dataset} {args.split} ({args.variation}): {len(episodes)} episodes on {len(worlds)} maps, '
           f'seed {args.seed}; '
           f'gain_m={weights.gain_m} radius_m={weights.radius_m} gain_stat={weights.gain_stat} '
-          f'goal_dist={weights.goal_dist} '
+          f'goal_dist={weights.goal_dist} commit_m={weights.commit_m} '
           f'smoothing={args.likelihood_smoothing} likelihood={args.goal_likelihood} '
           f'context={args.context_cells or "whole map"}')
     print(table(results))

@@ -98,6 +98,7 @@ class Agent:
     done: bool = False
     success: bool = False
     plans: int = 0
+    target: tuple = None  # the frontier pose (row, col) it was sent to last: the goal pose's commitment
     budget_m: float = BUDGET_M
     sense_m: float = SENSE_M
 
