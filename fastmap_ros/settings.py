@@ -138,7 +138,7 @@ SETTINGS = (
             'or region (the chance that the goal lies in the unobserved space behind the frontier: the '
             'likelihood summed over the cells nearer to it than to any other frontier).',
             choices=GAIN_STATS, runtime=True),
-    Setting('goal_commit_m', 8.0,
+    Setting('goal_commit_m', 4.0,
             'Goal pose score: metres of path added to a frontier within 3 m of the goal pose the robot was '
             'sent to last, so that a re-plan which ranks another frontier a little higher does not turn it '
             'back (with a short sensor the guided robot turned back and forth); 0: no commitment.',

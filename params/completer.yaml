@@ -98,7 +98,7 @@
     # sent to last, so that a re-plan which ranks another frontier a little higher does not turn it
     # back (with a short sensor the guided robot turned back and forth); 0: no commitment. Range
     # 0.0..100.0. Settable at runtime.
-    goal_commit_m: 8.0
+    goal_commit_m: 4.0
     # Goal pose score: weight of the path length (over known and predicted free cells) from a frontier
     # on to the most likely goal region, against the path from the robot (weight 1). Range 0.0..10.0.
     # Settable at runtime.

@@ -248,7 +248,7 @@ def test_the_robot_keeps_its_way_unless_another_frontier_is_clearly_better():
     assert plan_goal(observed, labels, flat, [CHAIR], RES, robot).pose.col == 20
     kept = plan_goal(observed, labels, flat, [CHAIR], RES, robot, previous=on_the_right)
     assert kept.pose.col == 59 and kept.candidates[0] is kept.pose
-    assert math.isclose(kept.pose.score, 8.0 - kept.pose.distance_m, abs_tol=1e-4)  # goal_commit_m 8 by default
+    assert math.isclose(kept.pose.score, 4.0 - kept.pose.distance_m, abs_tol=1e-4)  # goal_commit_m 4 by default
     assert plan_goal(observed, labels, flat, [CHAIR], RES, robot, ScoreWeights(commit_m=0.0),
                      previous=on_the_right).pose.col == 20
     # a previous pose more than 3 m from every candidate commits to nothing
