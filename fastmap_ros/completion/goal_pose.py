@@ -204,8 +204,7 @@ def _commit(plan: GoalPlan, previous, resolution: float, commit_m: float) -> Goa
     if not any(near):
         return plan
     scored = [replace(c, score=c.score + commit_m) if n else c for c, n in zip(plan.candidates, near)]
-    order = sorted(range(len(scored)), key=lambda i: -scored[i].score)  # stable: ties keep their rank
-    ranked = [scored[i] for i in order]
+    ranked = sorted(scored, key=lambda c: -c.score)  # stable: ties keep their rank
     return GoalPlan(ranked[0], ranked)
 
 

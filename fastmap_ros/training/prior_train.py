@@ -22,7 +22,7 @@ The Gibson floors of guidance_val (params/splits.yaml) are never trained on: the
 Every `val_every` steps the AUC on the val states (the same measure as scripts/likelihood_auc.py)
 goes to RUN_DIR/train_log.jsonl and the weights to RUN_DIR/prior_step<N>.safetensors;
 RUN_DIR/prior_state.pt resumes the run. With ema_decay > 0 the snapshots are a moving average of
-the weights: one val floor's AUC moves by 0.05-0.1 between raw checkpoints 50 steps apart.
+the weights: one val floor's AUC moved by up to 0.19 between raw checkpoints 50 steps apart.
 """
 import copy
 import os
@@ -34,6 +34,8 @@ import torch.nn.functional as F
 
 from fastmap_ros.model.goal_prior import build_goal_prior, GoalPriorConfig, prior_features, prior_targets
 from fastmap_ros.runtime.house_prior import category_probabilities
+from fastmap_ros.model.layers import PATCH, WINDOW
+from fastmap_ros.training.data import patch_mask_to_cells, patch_presence
 from fastmap_ros.training.explore_states import floor_state_paths, load_floor_states, OUT as STATES
 from fastmap_ros.training.goal_auc import near_goal_auc
 from fastmap_ros.training.masking import make_mask, pick_goal
@@ -42,8 +44,6 @@ from fastmap_ros.worlds.robot import World
 
 LOW_COVERAGE = 0.6
 MIN_GOAL_CELLS = 10
-WINDOW = 224  # model cells a side of a half-observed window (the completion window)
-PATCH = 16  # model cells a side of the patches a window hides
 STATES_SPLIT = {'prior_train': 'train', 'guidance_val': 'train'}  # where those parts' states are generated
 
 
@@ -116,13 +116,10 @@ class StateSet:
             x0 = PATCH * int(rng.integers((labels.shape[1] - WINDOW) // PATCH + 1))
             if inside[y0:y0 + WINDOW, x0:x0 + WINDOW].mean() >= 0.25:
                 break
-        win = labels[y0:y0 + WINDOW, x0:x0 + WINDOW].astype(np.int64)
-        side = WINDOW // PATCH
-        patches = win.reshape(side, PATCH, side, PATCH).transpose(0, 2, 1, 3).reshape(side * side, -1)
-        presence = np.stack([(patches == 1 + c).any(1) for c in range(16)], 1)
-        goal = pick_goal(np.bincount(win.ravel(), minlength=17)[1:], rng)
-        hidden = make_mask(presence, ratio, goal, rng).reshape(side, side)
-        hidden = np.repeat(np.repeat(hidden, PATCH, 0), PATCH, 1)
+        win = labels[y0:y0 + WINDOW, x0:x0 + WINDOW]
+        layers = np.stack([win == 1 + c for c in range(16)])  # as objmask50_case masks a window
+        goal = pick_goal(layers.reshape(len(layers), -1).sum(1), rng)
+        hidden = patch_mask_to_cells(make_mask(patch_presence(layers), ratio, goal, rng))
         x = prior_features(np.where(hidden, -1, win), distances=self.distances)
         f = WINDOW // x.shape[-1]
         sl = np.s_[y0 // f:(y0 + WINDOW) // f, x0 // f:(x0 + WINDOW) // f]
