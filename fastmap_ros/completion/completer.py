@@ -21,6 +21,7 @@ from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
 from fastmap_ros.model.layers import RESOLUTION_M
+from fastmap_ros.runtime.house_map import blend, blend_weight, house_map_of
 from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.runtime.tiling import complete_map, complete_maps, model_grid_shape, WindowCache
@@ -118,18 +119,23 @@ def goal_where_likely(probs, likelihood, observed, goals, resolution: float, thr
     return probs
 
 
-def windows_with_prior(house_prior, source: str, probs, likelihood, layers, observed, goals):
+def windows_with_prior(house_prior, source: str, probs, likelihood, layers, observed, goals, house_map=None):
     """224 x 224 windows (as predict and eval complete them: probs (N, 16, 224, 224), likelihood,
-    layers and observed, goals (N,)) finished as MapCompleter finishes a map: each window with a
+    layers and observed, goals (N,)) finished as MapCompleter finishes a map: with house_map, each
+    window's unseen cells blended with the house-scale completion of that window; each window with a
     goal takes the goal prior in its unobserved cells (with_prior) and has its goal drawn only where
-    likely (goal_where_likely). Unchanged without a prior (house_prior None) or with source
-    'marginal'. -> (probs, likelihood), changed in place."""
-    if house_prior is None or source == 'marginal':
+    likely (goal_where_likely). Without a prior (house_prior None) or with source 'marginal', the
+    likelihood and goal layers are left as they are. -> (probs, likelihood), changed in place."""
+    with_goal_prior = house_prior is not None and source != 'marginal'
+    if not with_goal_prior and house_map is None:
         return probs, likelihood
     for i, goal in enumerate(goals):
-        if goal < 1:
-            continue
         labels = np.where(observed[i], layers_to_labels(np.asarray(layers[i], np.float32)), -1)
+        if house_map is not None and not observed[i].all():
+            house = house_map.layer_probabilities(labels, RESOLUTION_M)
+            probs[i] = blend(np.asarray(probs[i], np.float32), house, blend_weight(observed[i], RESOLUTION_M))
+        if goal < 1 or not with_goal_prior:
+            continue
         prior = house_prior.probabilities(labels, (int(goal),), RESOLUTION_M)
         likelihood[i] = with_prior(source, prior, likelihood[i], observed[i])
         probs[i] = goal_where_likely(np.asarray(probs[i], np.float32), likelihood[i], observed[i], (int(goal),),
@@ -180,12 +186,15 @@ class MapCompleter:
                  max_cells: int = settings.default('max_cells'),
                  threshold: float = 0.5, reuse_windows: bool = settings.default('reuse_windows'),
                  likelihood: str = settings.default('goal_likelihood'),
+                 house_completion: bool = settings.default('house_completion'),
                  background: bool = False, on_backend=None):
         """model: an already loaded FastMap (its use_context is left as it is); else one is loaded
         from model_path with threads, backend and use_context. background, on_backend: as FastMap's
         (prepare an ORT backend without waiting for it). reuse_windows: keep the previous map's
         windows and recompute only those whose input changed (tiling.WindowCache; same results).
-        likelihood: the goal likelihood's source in unobserved space (settings.GOAL_LIKELIHOODS)."""
+        likelihood: the goal likelihood's source in unobserved space (settings.GOAL_LIKELIHOODS).
+        house_completion: unseen cells away from what was seen take the model's house-scale
+        completion (runtime/house_map.py), where it has one."""
         self.model = model if model is not None else FastMap(
             model_path or None, threads=threads, backend=backend, background=background,
             on_backend=on_backend, use_context=use_context)
@@ -197,6 +206,8 @@ class MapCompleter:
         self.window_cache = WindowCache() if reuse_windows else None
         # the goal prior with the last map's result kept: a goal change or a map sent again is free
         self.house_prior = house_prior_of(self.model)
+        self.house_map = house_map_of(self.model)
+        self.house_completion = bool(house_completion)
         self.likelihood = likelihood
 
     @property
@@ -312,8 +323,16 @@ class MapCompleter:
                                          goals=goals, overlap=self.overlap, cache=self.window_cache)
         return self._finish(probs, likelihood, layers, observed, info, goals, input_labels, t0, _ms(t_model))
 
+    @property
+    def house_in_use(self) -> bool:
+        """Whether unseen cells take the house-scale completion (on, and the model has one)."""
+        return self.house_completion and self.house_map is not None
+
     def _finish(self, probs, likelihood, layers, observed, info, goals, input_labels, t0, model_ms):
         t_post = time.perf_counter()
+        if self.house_in_use and not observed.all():
+            house = self.house_map.layer_probabilities(np.where(observed, input_labels, -1), info.resolution)
+            probs = blend(probs, house, blend_weight(observed, info.resolution))
         source = self.likelihood_in_use
         if goals and source != 'marginal':
             # the house-scale prior sees the whole map: unobserved cells take it (or its geometric

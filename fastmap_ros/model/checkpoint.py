@@ -1,6 +1,7 @@
 """Model files: one safetensors file with tokenizer.* and transformer.* tensors (and context.* when
 the model has a context decoder, config key `context_decoder`; prior.* when it has a house-scale
-goal prior, config key `goal_prior`) and the config as JSON metadata. Nothing is loaded with pickle."""
+goal prior, config key `goal_prior`; house.* when it has a house-scale completion, config key
+`house_completion`) and the config as JSON metadata. Nothing is loaded with pickle."""
 import json
 import os
 
@@ -34,11 +35,13 @@ def build_transformer(cfg: dict) -> MaskTransformer:
 
 
 def save_model(path: str, cfg: dict, tokenizer, transformer: MaskTransformer, info: dict = None,
-               context: ContextDecoder = None, prior: GoalPrior = None):
+               context: ContextDecoder = None, prior: GoalPrior = None, house: GoalPrior = None):
     """context: the context decoder, saved when given (cfg must then hold `context_decoder`);
-    prior: the goal prior, likewise (cfg `goal_prior`)."""
+    prior: the goal prior, likewise (cfg `goal_prior`); house: the house-scale completion (cfg
+    `house_completion`)."""
     parts = {'tokenizer': tokenizer, 'transformer': transformer}
-    for name, module, key in (('context', context, 'context_decoder'), ('prior', prior, 'goal_prior')):
+    for name, module, key in (('context', context, 'context_decoder'), ('prior', prior, 'goal_prior'),
+                              ('house', house, 'house_completion')):
         if module is not None:
             if key not in cfg:
                 raise ValueError(f'a {name} part needs cfg["{key}"]')
@@ -97,6 +100,16 @@ def load_goal_prior(path: str, cfg: dict):
         return None
     module = build_goal_prior(cfg['goal_prior'])
     _load_state(module, _read_part(path, 'prior'), path, 'prior')
+    return module
+
+
+def load_house_completion(path: str, cfg: dict):
+    """The model file's house-scale completion (eval mode), or None where its config has none."""
+    if 'house_completion' not in cfg:
+        return None
+    from fastmap_ros.model.house_completion import build_house_completion
+    module = build_house_completion(cfg['house_completion'])
+    _load_state(module, _read_part(path, 'house'), path, 'house')
     return module
 
 

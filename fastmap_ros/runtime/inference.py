@@ -10,7 +10,8 @@ from fastmap_ros.runtime.backends import (ENV_BACKEND, is_prepared, log as backe
                                           select_backend, select_prior)
 from fastmap_ros.runtime import fused_residual
 from fastmap_ros.runtime.nearest import nearest_fill
-from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_context_decoder, load_goal_prior, load_model
+from fastmap_ros.model.checkpoint import (DEFAULT_MODEL, load_context_decoder, load_goal_prior, load_house_completion,
+                                          load_model)
 from fastmap_ros.model.layers import GRID, LAYER_NAMES, NUM_LAYERS, PATCH
 from fastmap_ros.model.tokenizer import patches_to_map
 
@@ -50,6 +51,8 @@ class FastMap:
         self.use_context = bool(use_context)
         # the model file's house-scale goal prior (None without one): runtime/house_prior.py
         self.prior = load_goal_prior(self.path, self.cfg)
+        # the model file's house-scale completion (None without one): runtime/house_map.py
+        self.house = load_house_completion(self.path, self.cfg)
         self.min_observed = float(min_observed)
         self.layer_names = tuple(self.cfg.get('layer_names', LAYER_NAMES))
         self.mask_index = self.transformer.mask_index
@@ -125,7 +128,8 @@ class FastMap:
     @property
     def num_params(self) -> int:
         parts = ((self.tokenizer, self.transformer) + ((self.context,) if self.context_active else ())
-                 + ((self.prior,) if self.prior is not None else ()))
+                 + ((self.prior,) if self.prior is not None else ())
+                 + ((self.house,) if self.house is not None else ()))
         return sum(p.numel() for m in parts for p in m.parameters())
 
     @property

@@ -8,6 +8,7 @@ import numpy as np
 from fastmap_ros import settings
 from fastmap_ros.completion.completer import windows_with_prior
 from fastmap_ros.model.layers import NUM_LAYERS, WINDOW
+from fastmap_ros.runtime.house_map import house_map_of
 from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 
@@ -27,8 +28,10 @@ def read_input(path: str) -> dict:
 
 
 def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, batch=16,
-                   likelihood_source: str = settings.default('goal_likelihood')):
-    """likelihood_source: as the node's goal_likelihood (a model without a goal prior: marginal)."""
+                   likelihood_source: str = settings.default('goal_likelihood'),
+                   house: bool = settings.default('house_completion')):
+    """likelihood_source: as the node's goal_likelihood (a model without a goal prior: marginal);
+    house: as the node's house_completion."""
     probs = np.empty(layers.shape, np.float16)
     likelihood = np.empty(observed.shape, np.float32)
     for s in range(0, len(goals), batch):
@@ -36,8 +39,9 @@ def predict_arrays(model: FastMap, layers, observed, goals, conditional=True, ba
                                       conditional=conditional)
         probs[s:s + batch] = p
         likelihood[s:s + batch] = g
-    if conditional:  # as MapCompleter finishes a map
-        windows_with_prior(house_prior_of(model), likelihood_source, probs, likelihood, layers, observed, goals)
+    # as MapCompleter finishes a map
+    windows_with_prior(house_prior_of(model) if conditional else None, likelihood_source, probs, likelihood,
+                       layers, observed, goals, house_map_of(model) if house else None)
     return probs, likelihood
 
 
@@ -52,7 +56,7 @@ def main(argv=None):
     ap.add_argument('--patch-decoder', action='store_true',
                     help="decode with the tokenizer's patch decoder only, as the paper (default: the model's "
                          'context decoder where it has one, as the node)')
-    settings.add_options(ap, ('threads', 'backend', 'goal_likelihood'))
+    settings.add_options(ap, ('threads', 'backend', 'goal_likelihood', 'house_completion'))
     args = ap.parse_args(argv)
     settings.check_args(ap, args, ('threads', 'backend'))
     data = read_input(args.input)
@@ -60,7 +64,7 @@ def main(argv=None):
                     use_context=not args.patch_decoder)
     probs, likelihood = predict_arrays(model, data['layers'], data['observed'].astype(bool),
                                        data['goal'].astype(np.int64), not args.unconditional, args.batch,
-                                       args.goal_likelihood)
+                                       args.goal_likelihood, args.house_completion)
     out_dir = os.path.dirname(os.path.abspath(args.output))
     os.makedirs(out_dir, exist_ok=True)
     np.savez_compressed(args.output, layers=probs, goal_likelihood=likelihood)

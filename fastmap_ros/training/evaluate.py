@@ -14,6 +14,7 @@ import torch
 
 from fastmap_ros import settings
 from fastmap_ros.completion.completer import windows_with_prior
+from fastmap_ros.runtime.house_map import house_map_of
 from fastmap_ros.runtime.house_prior import house_prior_of
 
 from fastmap_ros.runtime.nearest import nearest_fill
@@ -26,6 +27,7 @@ from fastmap_ros.model.sscnav_unet import SSCNAV_MODEL, load_unet
 from fastmap_ros.model.tokenizer import patches_to_map
 from fastmap_ros.training.metrics import ObjMaskMetrics
 from fastmap_ros.training.splits import DATASETS, split_floors
+from fastmap_ros.worlds.perception_noise import NOISE_LEVELS
 
 # trained like the default but with random masks only and no goal token (not installed with the wheel)
 ABLATION_MODEL = os.path.join(WEIGHTS_DIR, 'ablation', 'fastmap_wo_obmask.safetensors')
@@ -36,15 +38,18 @@ COLUMNS = ('mIoU', 'mIoU_masked', 'precision', 'recall', 'F1', 'masked_F1', 'sSR
            'goal_precision_1m', 'GL@1m', 'GL@1m_chance')
 
 
-def model_predictor(model: FastMap, conditional: bool, likelihood: str = settings.default('goal_likelihood')):
-    """The model as the node completes a map: with a goal, the goal prior's likelihood in unobserved
-    cells and the goal drawn only where it is likely (likelihood: as the goal_likelihood setting;
-    a model without a prior, or no goal token: the per-window marginal)."""
+def model_predictor(model: FastMap, conditional: bool, likelihood: str = settings.default('goal_likelihood'),
+                    house: bool = settings.default('house_completion')):
+    """The model as the node completes a map: the house-scale completion blended into unseen cells
+    (house, where the model has one); with a goal, the goal prior's likelihood in unobserved cells
+    and the goal drawn only where it is likely (likelihood: as the goal_likelihood setting; a model
+    without a prior, or no goal token: the per-window marginal)."""
     prior = house_prior_of(model) if conditional else None
+    house_map = house_map_of(model) if house else None
 
     def run(layers, observed, goal):
         p, g = model.complete_windows(layers[None], observed[None], [goal], conditional=conditional)
-        p, g = windows_with_prior(prior, likelihood, p, g, layers[None], observed[None], [goal])
+        p, g = windows_with_prior(prior, likelihood, p, g, layers[None], observed[None], [goal], house_map)
         return p[0], g[0]
     return run
 
@@ -128,6 +133,21 @@ def _size(model: FastMap) -> str:
     return f'{model.size_bytes / 1e6:.1f} MB / {model.num_params / 1e6:.2f} M'
 
 
+def _robot(args):
+    from fastmap_ros.training.robot_protocol import format_rows, run_protocol
+    model = FastMap(args.model, threads=args.threads, decode=args.decode, backend=args.backend)
+    print(f'robot-state protocol: {args.dataset} {args.split}, noise {args.noise}, backend {model.backend}')
+    rows = run_protocol(model, args.dataset, args.split, args.states, args.noise, args.quick)
+    print(format_rows(rows))
+    if args.per_layer:
+        print('| unseen IoU | ' + ' | '.join(model.layer_names) + ' |')
+        for name, r in rows.items():
+            print(f'| {name} | ' + ' | '.join('-' if v is None else f'{v:.1f}' for v in r['iou_per_layer']) + ' |')
+    if args.json:
+        with open(args.json, 'w') as f:
+            json.dump(rows, f, indent=1)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog='python -m fastmap_ros eval', description=__doc__)
     ap.add_argument('--maps', default=None, help="maps file (default: --dataset's)")
@@ -152,7 +172,16 @@ def main(argv=None):
     ap.add_argument('--quick', action='store_true',
                     help='only FastMap, its patch decoder and nearest fill (no ablation, VQ-VAE, SSCNav, ceiling rows)')
     ap.add_argument('--per-layer', action='store_true', help='also print masked IoU per layer')
+    ap.add_argument('--protocol', choices=('objmask50', 'robot'), default='objmask50',
+                    help="objmask50: the paper's half-masked windows; robot: a robot's exploration states, "
+                         'the whole floor through the node\'s path (training/robot_protocol.py)')
+    ap.add_argument('--noise', choices=NOISE_LEVELS, default='clean',
+                    help='--protocol robot: perception noise on what the robot saw (worlds/perception_noise.py); '
+                         'scored against the clean truth')
+    ap.add_argument('--states', type=int, default=150, help='--protocol robot: states per dataset, evenly spaced')
     args = ap.parse_args(argv)
+    if args.protocol == 'robot':
+        return _robot(args)
     if args.floors:
         floors = load_floors(args.maps or GIBSON_MAPS, names=None if args.floors == 'all' else args.floors.split(','))
     else:

@@ -67,7 +67,9 @@ class PriorTrainConfig:
 class StateSet:
     """The exploration states of one dataset's split, with each floor's true labels and targets."""
 
-    def __init__(self, dataset: str, split: str, states_dir: str = STATES, distances: bool = True):
+    def __init__(self, dataset: str, split: str, states_dir: str = STATES, distances: bool = True,
+                 targets=prior_targets):
+        """targets: a floor's training targets from its true label grid (the goal prior's by default)."""
         self.distances = distances
         floors = split_floors(dataset, split)
         self.worlds, self.targets, self.home, self.observed, self.coverage, self.index = [], [], [], [], [], []
@@ -81,7 +83,7 @@ class StateSet:
             w = World(name, layers)
             k = len(self.worlds)
             self.worlds.append(w)
-            self.targets.append(prior_targets(w.labels))
+            self.targets.append(targets(w.labels))
             self.home.append(prior_features(w.labels)[1:].sum(0) > 0)
             self.observed.append(obs)
             self.coverage.append(cov)
@@ -124,7 +126,7 @@ class StateSet:
         f = WINDOW // x.shape[-1]
         sl = np.s_[y0 // f:(y0 + WINDOW) // f, x0 // f:(x0 + WINDOW) // f]
         h, wd = x.shape[-2:]
-        targets = np.zeros((self.targets[k].shape[0], h, wd), bool)
+        targets = np.zeros((self.targets[k].shape[0], h, wd), self.targets[k].dtype)
         home = np.zeros((h, wd), bool)
         t = self.targets[k][(slice(None),) + sl]
         targets[:, :t.shape[1], :t.shape[2]] = t

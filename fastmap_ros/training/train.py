@@ -2,7 +2,8 @@
 (`--stage context`, from a trained model file) the context decoder with both of them frozen;
 `--stage sscnav`: the SSCNav-style U-Net of eval's comparison row, alone (training/sscnav_train.py);
 `--stage prior`: the house-scale goal prior on exploration states (training/prior_train.py), written
-into a copy of the --init model file.
+into a copy of the --init model file; `--stage house`: the house-scale completion on noisy exploration
+states (training/house_train.py), likewise.
 
 Every stage checkpoints into the run directory and resumes from it when started again."""
 import argparse
@@ -335,12 +336,14 @@ def main(argv=None):
     ap.add_argument('--run-dir', default=os.path.join('runs', 'default'))
     ap.add_argument('--variant', choices=VARIANTS, default='objmask',
                     help='objmask: object-aware masking + goal token; random: random masks only, no goal')
-    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context', 'sscnav', 'prior'),
+    ap.add_argument('--stage', choices=('all', 'tokenizer', 'transformer', 'context', 'sscnav', 'prior', 'house'),
                     default='all',
                     help='context: the context decoder on the frozen model of --init; '
                          'sscnav: the SSCNav U-Net comparison model (no --init); '
-                         'prior: the house-scale goal prior, added to a copy of --init')
-    ap.add_argument('--steps', type=int, default=None, help='--stage prior: training steps (default: its config)')
+                         'prior: the house-scale goal prior, added to a copy of --init; '
+                         'house: the house-scale completion, likewise')
+    ap.add_argument('--steps', type=int, default=None,
+                    help='--stage prior, house: training steps (default: its config)')
     ap.add_argument('--prior-option', action='append', default=[], metavar='KEY=VALUE',
                     help='--stage prior: a PriorTrainConfig field (training/prior_train.py), e.g. window_share=0.3')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
@@ -367,7 +370,7 @@ def _train(args):
     val_names = cfg['train']['val_floors']
     residual = args.stage == 'context' and cfg.get('context_decoder', {}).get('kind') == 'residual'
     # these take their floors and houses from params/splits.yaml
-    if not residual and args.stage not in ('sscnav', 'prior'):
+    if not residual and args.stage not in ('sscnav', 'prior', 'house'):
         train = list(load_floors(args.maps, exclude=val_names).values())
         val = list(load_floors(args.maps, names=val_names).values())
     t0 = time.time()
@@ -386,6 +389,8 @@ def _train(args):
         return
     if args.stage == 'prior':
         return _train_prior(args, t0)
+    if args.stage == 'house':
+        return _train_house(args, t0)
     if args.stage == 'context':
         if not args.init:
             raise SystemExit('--stage context needs --init MODEL (the tokenizer and transformer to keep)')
@@ -488,4 +493,35 @@ def _train_prior(args, t0):
             '(params/splits.yaml)'}
     save_model(out, cfg, tokenizer, transformer, info, context=context, prior=prior)
     print(f'wrote {out} (prior of step {best}, val AUC below 60% coverage {best_score:.3f}; '
+          f'{round(time.time() - t0)} s this invocation)')
+
+
+def _train_house(args, t0):
+    """Train (or resume) the house-scale completion, pick the snapshot with the best mean val mIoU of
+    the network alone (the val sets, clean and noisy), and write --init's model with it as a part."""
+    from fastmap_ros.model.checkpoint import load_goal_prior, load_house_completion, read_metadata
+    from fastmap_ros.training.house_train import HouseTrainConfig, train_house
+    if not args.init:
+        raise SystemExit('--stage house needs --init MODEL (the model file the completion is added to)')
+    tc = HouseTrainConfig(**({'steps': args.steps} if args.steps else {}))
+    train_house(args.run_dir, _log, _steps, _save_state, _load_state, tc)
+    best, best_score = None, -1.0
+    with open(os.path.join(args.run_dir, 'train_log.jsonl')) as f:
+        for line in f:
+            r = json.loads(line)
+            scores = [v['mIoU'] for k, v in r.items() if k.endswith('_net') and v.get('mIoU') is not None]
+            if r.get('stage') == 'house' and scores and np.mean(scores) > best_score:
+                best, best_score = r['step'], float(np.mean(scores))
+    snapshot = os.path.join(args.run_dir, f'house_step{best}.safetensors')
+    house_cfg = json.loads(read_metadata(snapshot)['config'])
+    house = load_house_completion(snapshot, house_cfg)
+    cfg, tokenizer, transformer, info = load_model(args.init)
+    cfg = {**cfg, **house_cfg}
+    out = args.output or os.path.join(args.run_dir, 'fastmap_house.safetensors')
+    info = {**info, 'house_from': os.path.basename(snapshot), 'house_step': best,
+            'house_val_miou': round(best_score, 3),
+            'house_trained_on': 'noisy exploration states of the train splits (params/splits.yaml)'}
+    save_model(out, cfg, tokenizer, transformer, info, context=load_context_decoder(args.init, cfg),
+               prior=load_goal_prior(args.init, cfg), house=house)
+    print(f'wrote {out} (house completion of step {best}, val mIoU {best_score:.2f}; '
           f'{round(time.time() - t0)} s this invocation)')
