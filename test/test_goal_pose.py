@@ -4,7 +4,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, GOAL_AREA_M2, plan_goal,
+from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, GOAL_AREA_M2, NO_FRONTIER,
+                                              NOTHING_TO_REVEAL, plan_goal, SPENT_RADIUS_M, VISITED_RADIUS_M,
                                               pose_is_news, ScoreWeights, world_to_cell)
 from msg_adapters import GridInfo
 
@@ -326,3 +327,51 @@ def test_a_seen_goal_behind_furniture_gets_the_nearest_reachable_cell():
     assert plan.goal_seen and plan.pose is not None
     assert (plan.pose.row, plan.pose.col) == (10, 13)  # 0.5 m from the chair in a straight line
     assert abs(plan.pose.yaw) < 0.2
+
+
+def test_a_robot_standing_where_it_looked_behind_furniture_gets_another_pose_or_none():
+    """The closer look behind the couch, once the robot was sent there and reached it, reveals
+    nothing more (the strip stays unseen): the next plan is another vantage point, never within
+    SPENT_RADIUS_M of one reached, and with none left the plan is empty with its reason."""
+    observed, labels = couch_before_the_wall()
+    partial = np.where(observed, labels, UNKNOWN)
+    first = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2)).pose
+    reached = (first.row, first.col)
+    spent = [reached]
+    for _ in range(10):  # each look reached and still unseen: another vantage point, until none is left
+        again = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=spent[-1], spent=spent)
+        if again.pose is None:
+            break
+        assert all(math.hypot(again.pose.row - r, again.pose.col - c) * RES > SPENT_RADIUS_M for r, c in spent)
+        spent.append((again.pose.row, again.pose.col))
+    assert again.pose is None and again.reason == NO_FRONTIER and len(spent) < 10
+    # standing on it without having been sent there: still never the robot's own cell
+    standing = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=reached)
+    assert standing.pose is None or math.hypot(standing.pose.row - reached[0],
+                                               standing.pose.col - reached[1]) * RES > VISITED_RADIUS_M
+
+
+def test_a_frontier_the_robot_reached_is_spent_and_the_next_one_is_sent():
+    """Two pockets of unseen floor behind a wall stub, which rays from the free side never reach:
+    once the robot has reached the near pocket's pose (spent), the plan drops it for the far one;
+    with both spent there is nothing left to reveal, and the plan says so instead of sending the
+    robot where it stands. A frontier next to cells it stood on is dropped as well."""
+    observed, labels, _ = half_seen_room()
+    observed[:, 15:] = True
+    observed[2:4, 15] = False  # pocket A
+    observed[26:28, 15] = False  # pocket B
+    robot = (3, 10)
+    plan = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=robot)
+    near_pose = (plan.pose.row, plan.pose.col)
+    assert near_pose[0] <= 5  # the near pocket first
+    spent = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=near_pose, spent=[near_pose])
+    assert spent.pose is not None and spent.pose.row >= 24
+    assert all(math.hypot(c.row - near_pose[0], c.col - near_pose[1]) * RES > SPENT_RADIUS_M
+               for c in spent.candidates)
+    far_pose = (spent.pose.row, spent.pose.col)
+    done = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=far_pose,
+                     spent=[near_pose, far_pose])
+    assert done.pose is None and done.reason == NOTHING_TO_REVEAL
+    stood = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=robot, visited=[near_pose])
+    assert all(math.hypot(c.row - near_pose[0], c.col - near_pose[1]) * RES > VISITED_RADIUS_M
+               for c in stood.candidates)

@@ -23,6 +23,12 @@ towards +row) facing the expected goal.
   gets the reachable cell nearest to it (within 2 approach_m); with no frontier of min_frontier
   cells, the smaller frontiers; with none at all, the reachable cell next to unseen space behind
   objects (where a goal can hide from every ray), the likeliest first.
+- A pose must reveal something. While looking for one goal, a frontier or closer-look pose is
+  dropped within SPENT_RADIUS_M of an exploring pose the robot was sent to and reached (spent):
+  standing there, facing it, did not show what lies behind (furniture, an object's corner hides it
+  from every ray), so going back would not either; and within VISITED_RADIUS_M of a cell the robot
+  stood on (visited, its own cell among them), so the robot is never sent to where it stands. With
+  every candidate dropped the plan is empty and says why (GoalPlan.reason).
 
 The node (fastmap_ros.ros) and `python -m fastmap_ros navbench` both plan through plan_goal().
 """
@@ -40,6 +46,11 @@ FLOOR = 1  # label value of the floor layer (layer 0)
 # a region whose likelihood sums to this holds the goal with chance 1 - 1/e
 GOAL_AREA_M2 = 2.0
 COMMIT_RADIUS_M = 3.0  # a candidate this near the previous pose continues the robot's way
+# a candidate this near an exploring pose the robot reached is spent: its unseen side is hidden from there
+SPENT_RADIUS_M = 0.5
+VISITED_RADIUS_M = 0.25  # ... and this near a cell the robot stood on: it stands there already
+NOTHING_TO_REVEAL = 'nothing left to reveal'
+NO_FRONTIER = 'no reachable frontier'
 
 
 @dataclass(frozen=True)
@@ -79,6 +90,7 @@ class GoalPlan:
     pose: object = None  # the best Candidate, None: nowhere to go (no goal, nothing reachable)
     candidates: list = field(default_factory=list)  # frontier candidates, best first
     goal_seen: bool = False  # the pose is next to an observed goal cell
+    reason: str = ''  # why there is no pose (pose None): NO_FRONTIER or NOTHING_TO_REVEAL
 
 
 def snap(cell, passable: np.ndarray, max_cells: float):
@@ -150,14 +162,31 @@ def _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights):
     return None
 
 
+def near_cells(shape, cells, radius_m: float, resolution: float) -> np.ndarray:
+    """bool (H, W): the grid cells within radius_m of any of cells, (row, col) (floats allowed)."""
+    out = np.zeros(shape, bool)
+    H, W = shape
+    for r, c in cells or ():
+        r, c = int(round(r)), int(round(c))
+        if 0 <= r < H and 0 <= c < W:
+            out[r, c] = True
+    if not out.any():
+        return out
+    k = int(math.ceil(radius_m / resolution))
+    disk = np.hypot(*np.mgrid[-k:k + 1, -k:k + 1]) * resolution <= radius_m + 1e-9
+    return ndimage.binary_dilation(out, disk)
+
+
 def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None,
-              weights: ScoreWeights = ScoreWeights(), previous=None) -> GoalPlan:
+              weights: ScoreWeights = ScoreWeights(), previous=None, visited=(), spent=()) -> GoalPlan:
     """The goal pose and ranked frontier candidates (see the module's docstring).
 
     observed bool (H, W); labels int (H, W) in the label convention (completed, or partial with -1);
     likelihood float (H, W) 0..1 (or 0..100 int8 percent, scaled); goals: goal layer indices (empty:
     no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None;
-    previous: (row, col) of the frontier pose the robot was sent to last, or None."""
+    previous: (row, col) of the frontier pose the robot was sent to last, or None; visited: (row,
+    col) cells the robot has stood on while looking for these goals (the robot's cell counts too);
+    spent: (row, col) of the exploring poses it was sent to and reached."""
     goals = tuple(int(g) for g in goals)
     if not goals:
         return GoalPlan()
@@ -183,15 +212,21 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
             pose = _closer_look(goal_cells.astype(np.float32), free, dist, resolution, weights)
         if pose is not None:
             return GoalPlan(pose, [pose], goal_seen=True)
+    stood = list(visited) + ([robot] if robot is not None else [])
+    dropped = near_cells(free.shape, stood, VISITED_RADIUS_M, resolution) | \
+        near_cells(free.shape, spent, SPENT_RADIUS_M, resolution)
     region = likely_region(likelihood, observed) if weights.goal_dist > 0 or robot is None else None
     onward = geodesic(free | region, region) if region is not None else np.zeros(free.shape)
     plan = _rank_frontiers(observed, free, likelihood, dist if robot is not None else None, onward,
-                           resolution, weights)
+                           resolution, weights, dropped)
     plan = _commit(plan, previous, resolution, weights.commit_m)
     if plan.pose is None and robot is not None:  # no frontier: look behind the furniture
-        pose = _closer_look(_hidden_by_objects(observed, labels, likelihood), free, dist, resolution, weights)
+        pose = _closer_look(_hidden_by_objects(observed, labels, likelihood), free & ~dropped, dist, resolution,
+                            weights)
         if pose is not None:
             plan = GoalPlan(pose, [pose])
+    if plan.pose is None:
+        plan.reason = plan.reason or NO_FRONTIER
     return plan
 
 
@@ -269,9 +304,9 @@ def _region_gain(unseen, observed, front, parts, count, radius: int, resolution:
     return chance[parts].astype(np.float32)
 
 
-def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weights) -> GoalPlan:
+def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weights, dropped=None) -> GoalPlan:
     """dist: path length (cells) from the robot (None: no robot); onward: from the most likely goal
-    region (0: none)."""
+    region (0: none); dropped: bool (H, W), cells no candidate may lie on (None: none)."""
     front = frontier_cells(observed, free)
     parts, count = ndimage.label(front, structure=np.ones((3, 3)))
     if not count:
@@ -294,6 +329,11 @@ def _rank_frontiers(observed, free, likelihood, dist, onward, resolution, weight
     sizes = np.bincount(ids, minlength=count + 1)
     s = np.where(np.isfinite(s), s, -np.inf)  # frontiers the robot cannot reach are out
     reachable = s > -np.inf
+    if dropped is not None:
+        fresh = ~dropped[ys, xs]
+        if reachable.any() and not (reachable & fresh).any():
+            return GoalPlan(reason=NOTHING_TO_REVEAL)
+        reachable &= fresh
     keep = (sizes[ids] >= weights.min_frontier) & reachable
     if not keep.any():  # only small frontiers are left: those then
         keep = reachable
@@ -353,13 +393,17 @@ def world_to_cell(info, x: float, y: float) -> tuple:
     return gy / info.resolution - 0.5, gx / info.resolution - 0.5
 
 
-def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights(), previous_xy=None) -> GoalPlan:
+def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights(), previous_xy=None,
+                    visited_xy=(), spent_xy=()) -> GoalPlan:
     """plan_goal on a fastmap_ros.completion.completer.CompletionResult (its published grids);
     robot_xy: the robot's (x, y) in the map's frame, or None; previous_xy: the frontier pose sent
-    last, (x, y) in that frame, or None."""
+    last, (x, y) in that frame, or None; visited_xy: (x, y) where the robot has stood while looking
+    for these goals; spent_xy: (x, y) of the exploring poses it reached."""
     robot = world_to_cell(result.info, *robot_xy) if robot_xy is not None else None
     previous = world_to_cell(result.info, *previous_xy) if previous_xy is not None else None
+    visited = [world_to_cell(result.info, x, y) for x, y in visited_xy]
+    spent = [world_to_cell(result.info, x, y) for x, y in spent_xy]
     # the likelihood before rounding to percent: small probabilities still rank
     likelihood = result.goal_probability if result.goal_probability is not None else result.goal_percent
     return plan_goal(result.observed, result.labels, likelihood, result.goals,
-                     result.info.resolution, robot, weights, previous)
+                     result.info.resolution, robot, weights, previous, visited, spent)

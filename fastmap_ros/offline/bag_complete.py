@@ -45,7 +45,7 @@ PROG = 'python -m fastmap_ros bag'
 # the node's settings that the tool takes as options (same names, dashes for underscores)
 SETTINGS = ('input_format', 'input_topic', 'goal_topic', 'output_prefix', 'publish_layers', 'model_path',
             'threads', 'backend', 'window_overlap', 'likelihood_smoothing', 'goal_likelihood', 'reuse_windows',
-            'max_cells', 'max_partial_sets')
+            'house_completion', 'max_cells', 'max_partial_sets')
 
 
 @dataclass
@@ -148,7 +148,8 @@ def complete_bag(args, model=None, log=None) -> dict:
                         use_context=not args.patch_decoder)
     completer = MapCompleter(model, overlap=args.window_overlap, smoothing=args.likelihood_smoothing,
                              publish_layers=args.publish_layers, max_cells=args.max_cells,
-                             reuse_windows=args.reuse_windows, likelihood=args.goal_likelihood)
+                             reuse_windows=args.reuse_windows, likelihood=args.goal_likelihood,
+                             house_completion=args.house_completion)
     layer_names = completer.layer_names
     initial = parse_goal(args.goal, layer_names)
     prefix = '/' + args.output_prefix.strip('/') if args.output_prefix.strip('/') else ''

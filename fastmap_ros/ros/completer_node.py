@@ -65,6 +65,7 @@ WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) 
 ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
 MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
+MAX_VISITED = 5000  # robot positions remembered per goal while looking for it (the oldest dropped)
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 
@@ -206,7 +207,8 @@ def warm_up(completer):
         return None
     twin = MapCompleter(completer.model, overlap=completer.overlap, smoothing=completer.smoothing,
                         publish_layers=completer.publish_layers, max_cells=completer.max_cells,
-                        threshold=completer.threshold, reuse_windows=False, likelihood=completer.likelihood)
+                        threshold=completer.threshold, reuse_windows=False, likelihood=completer.likelihood,
+                        house_completion=completer.house_completion)
     info = GridInfo(side, side, 0.05, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map', (0, 0))
     goals = (1,) if completer.num_layers > 2 else ()
     for room in range(2):
@@ -317,7 +319,7 @@ class CompleterNode(LifecycleNode):
                 use_context=p['context_decoder'], overlap=p['window_overlap'],
                 smoothing=p['likelihood_smoothing'], publish_layers=p['publish_layers'],
                 max_cells=p['max_cells'], reuse_windows=p['reuse_windows'], likelihood=p['goal_likelihood'],
-                background=True, on_backend=self._on_backend)
+                house_completion=p['house_completion'], background=True, on_backend=self._on_backend)
             self._warmup = warm_up(completer)
             return completer
         self.completer = self._start_worker(build)
@@ -466,6 +468,9 @@ class CompleterNode(LifecycleNode):
         self._robot_timeout_s = p['robot_pose_timeout_s']
         self._pose_min_change_m = p['goal_pose_min_change_m']
         self._sent_goal = None  # (goals, state, x, y) of the last goal_pose published
+        # while looking for the goals: (goals, where the robot stood at each completion, the exploring
+        # poses it reached), each [(x, y), ...]; goal_pose drops the candidates near them
+        self._visited = ((), [], [])
         self._robot_topic = self.resolve_topic_name(p['robot_pose_topic'])
         self._robot_type = None  # the robot_pose_type subscribed (auto: once a publisher shows its type)
         self._robot_sub = None
@@ -569,6 +574,8 @@ class CompleterNode(LifecycleNode):
                     self.completer.likelihood = param.value
                 elif param.name == 'context_decoder':
                     self.completer.model.use_context = bool(param.value)
+                elif param.name == 'house_completion':
+                    self.completer.house_completion = bool(param.value)
                 elif param.name in SETTING_FIELDS:
                     self._weights = self._weights.with_settings({param.name: param.value})
                 elif param.name == 'robot_pose_timeout_s':
@@ -827,7 +834,8 @@ class CompleterNode(LifecycleNode):
             sent = self._sent_goal
             # commitment to the frontier pose sent last (goal_commit_m), for the same goals
             previous = sent[2:] if sent is not None and sent[0] == result.goals and sent[1] == 'exploring' else None
-            plan = plan_for_result(result, robot, weights, previous)
+            visited, spent = self._remember_pose(result.goals, robot, previous, min_change)
+            plan = plan_for_result(result, robot, weights, previous, visited, spent)
             poses = PoseArray(header=header, poses=[self._pose(result.info, c) for c in plan.candidates])
             self._guidance['frontiers'].publish(poses)
             status['robot_pose'] = use
@@ -846,10 +854,30 @@ class CompleterNode(LifecycleNode):
                 status['goal_pose_sent'] = send
         if status['state'] == 'none':
             self._sent_goal = None  # whatever comes next is sent
+            if result.goals:
+                status['reason'] = plan.reason
         status['stamp'] = [header.stamp.sec, header.stamp.nanosec]
         self._guidance[GOAL_STATUS].publish(String(data=json.dumps(status)))
         with self._lock:
             self._goal_state = status['state']
+
+    def _remember_pose(self, goals, robot_xy, previous_xy, arrived_m) -> tuple:
+        """(where the robot stood, the exploring poses it reached) so far while looking for goals:
+        robot_xy (None: unknown) added when it is more than 5 cm from the last, previous_xy (the
+        exploring pose sent last, or None) when the robot stands within arrived_m of it. A goal change
+        starts anew."""
+        if self._visited[0] != tuple(goals):
+            self._visited = (tuple(goals), [], [])
+        _, visited, spent = self._visited
+        if robot_xy is not None:
+            if not visited or math.dist(visited[-1], robot_xy) > 0.05:
+                visited.append(tuple(robot_xy))
+                del visited[:-MAX_VISITED]
+            if previous_xy is not None and math.dist(previous_xy, robot_xy) <= arrived_m and \
+                    tuple(previous_xy) not in spent:
+                spent.append(tuple(previous_xy))
+                del spent[:-MAX_VISITED]
+        return visited, spent
 
     @staticmethod
     def _pose(info, candidate) -> Pose:

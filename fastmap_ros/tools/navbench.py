@@ -21,6 +21,7 @@ and reported on: gibson test = Merom_0, Onaga_0, val = Forkland_0 (floors the sh
 trained on); procthor's seeded val and test houses (never trained on).
 """
 import argparse
+import math
 import time
 from dataclasses import replace
 
@@ -37,6 +38,7 @@ from fastmap_ros.worlds.robot import (Agent, BUDGET_M, Episode, REPLAN_M, RES, S
 from msg_adapters import GridInfo
 
 MIN_START_M, MAX_START_M = 2.0, 30.0
+ARRIVED_M = settings.default('goal_pose_min_change_m')  # reached the pose sent last, as the node judges it
 GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
 CATEGORIES = {'habitat': GOAL_LAYERS, 'all': tuple(range(1, 16))}
 # navbench's own choices varied, so that settings chosen on val do not fit one simulator:
@@ -103,7 +105,8 @@ def _plans(policy, agents, completer, weights, context):
             likelihood = np.zeros(labels.shape, np.float32)
             labels[box] = r.labels
             likelihood[box] = r.goal_probability
-            out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights, a.target))
+            out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights, a.target,
+                                 a.stood, a.spent))
         return out
     out = []
     for a in agents:
@@ -135,6 +138,10 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
         active = [a for a in agents if not a.done]
         if not active:
             return agents
+        for a in active:  # as the node remembers the robot's poses and the exploring poses it reached
+            a.stood.append(a.pos)
+            if a.target is not None and math.dist(a.pos, a.target) * RES <= ARRIVED_M:
+                a.spent.append(a.target)
         for a, plan in zip(active, _plans(policy, active, completer, weights, context)):
             a.plans += 1
             a.target = (plan.pose.row, plan.pose.col) if plan.pose is not None and not plan.goal_seen else None
@@ -236,7 +243,7 @@ def main(argv=None):
     ap.add_argument('--no-progress', action='store_true')
     score = list(SETTING_FIELDS)  # the goal pose's score settings, as the node reads them
     settings.add_options(ap, ['model_path', 'threads', 'backend', 'context_decoder', 'window_overlap',
-                              'likelihood_smoothing', 'goal_likelihood'] + score,
+                              'likelihood_smoothing', 'goal_likelihood', 'house_completion'] + score,
                          model_path={'help': 'model .safetensors (default: the shipped one)'})
     args = ap.parse_args(argv)
     settings.check_args(ap, args, ['threads', 'window_overlap', 'likelihood_smoothing'] + score)
@@ -252,7 +259,8 @@ def main(argv=None):
         from fastmap_ros.completion.completer import MapCompleter
         completer = MapCompleter(model_path=args.model_path or None, threads=args.threads, backend=args.backend,
                                  use_context=args.context_decoder, overlap=args.window_overlap,
-                                 smoothing=args.likelihood_smoothing, likelihood=args.goal_likelihood)
+                                 smoothing=args.likelihood_smoothing, likelihood=args.goal_likelihood,
+                                 house_completion=args.house_completion)
     t0 = time.perf_counter()
     results, runs, seconds = benchmark(worlds, episodes, policies, completer, weights, args.context_cells,
                                        not args.no_progress, sense_m)

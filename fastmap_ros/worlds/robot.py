@@ -99,6 +99,8 @@ class Agent:
     success: bool = False
     plans: int = 0
     target: tuple = None  # the frontier pose (row, col) it was sent to last: the goal pose's commitment
+    stood: list = field(default_factory=list)  # (row, col) where it stood at each plan
+    spent: list = field(default_factory=list)  # the frontier poses (row, col) it was sent to and reached
     budget_m: float = BUDGET_M
     sense_m: float = SENSE_M
 
