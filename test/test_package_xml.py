@@ -95,6 +95,26 @@ def test_keys_are_rosdep_keys():
         assert key in ROS_PACKAGES or key in PYTHON_KEYS.values(), f'{key}: not a key this test knows'
 
 
+def test_every_key_resolves_in_rosdistro_or_in_the_shipped_rosdep_file():
+    """rosdep install stops on a key it cannot resolve: each key is a Jazzy package or a rosdep/python.yaml
+    key of rosdistro (test/rosdistro_keys.yaml, a copy of the entries used), or a key of the package's
+    own rosdep file (rosdep/fastmap_ros.yaml, registered as the README says), which names the pip
+    package that requirements.txt pins and shadows no rosdistro key."""
+    import yaml
+    rosdistro = yaml.safe_load((ROOT / 'test' / 'rosdistro_keys.yaml').read_text())
+    shipped = yaml.safe_load((ROOT / 'rosdep' / 'fastmap_ros.yaml').read_text())
+    pinned = {re.split(r'[=<>~ #]', line.strip(), maxsplit=1)[0]
+              for line in (ROOT / 'requirements.txt').read_text().splitlines() if line.strip()}
+    assert not set(shipped) & set(rosdistro['python_keys']), 'the shipped file shadows a rosdistro key'
+    for key, entry in shipped.items():
+        assert set(entry) >= {'debian', 'ubuntu'}, f'{key}: no entry for ubuntu and debian'
+        packages = {p for platform in entry.values() for p in platform['pip']['packages']}
+        assert packages <= pinned, f'{key} installs {packages}, not pinned in requirements.txt'
+    for key in depends('exec_depend') | depends('test_depend') | depends('build_depend'):
+        known = key in rosdistro['jazzy_packages'] or key in rosdistro['python_keys'] or key in shipped
+        assert known, f'{key}: neither a Jazzy package nor a rosdistro key nor in rosdep/fastmap_ros.yaml'
+
+
 def test_license_file_is_the_licence_package_xml_names():
     assert depends('license') == {'Apache-2.0'}
     text = (ROOT / 'LICENSE').read_bytes()

@@ -843,7 +843,9 @@ class CompleterNode(LifecycleNode):
                 pose = self._pose(result.info, plan.pose)
                 x, y = pose.position.x, pose.position.y
                 state = 'seen' if plan.goal_seen else 'exploring'
-                status.update(state=state, x=round(x, 3), y=round(y, 3), score=round(plan.pose.score, 3),
+                # strict JSON: a score or distance that is not finite (no robot pose) is null
+                status.update(state=state, x=round(x, 3), y=round(y, 3),
+                              score=round(plan.pose.score, 3) if math.isfinite(plan.pose.score) else None,
                               gain=round(plan.pose.gain, 3),
                               distance_m=round(plan.pose.distance_m, 3) if math.isfinite(plan.pose.distance_m)
                               else None)
@@ -857,7 +859,7 @@ class CompleterNode(LifecycleNode):
             if result.goals:
                 status['reason'] = plan.reason
         status['stamp'] = [header.stamp.sec, header.stamp.nanosec]
-        self._guidance[GOAL_STATUS].publish(String(data=json.dumps(status)))
+        self._guidance[GOAL_STATUS].publish(String(data=json.dumps(status, allow_nan=False)))
         with self._lock:
             self._goal_state = status['state']
 
