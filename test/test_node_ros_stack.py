@@ -181,6 +181,37 @@ def test_robot_pose_types_timeout_and_off_map(tmp_path, maps, kind, param):
     assert code == 0 and 'Traceback' not in proc.output, proc.output
 
 
+@pytest.mark.parametrize('latched', [True, False])
+def test_a_latched_pose_published_once_before_the_node_is_used_while_the_robot_stands(tmp_path, maps, latched):
+    """AMCL publishes amcl_pose latched (reliable, transient local) and only on change: one pose sent
+    before the node starts reaches it, and stays in use while the robot stands, past
+    robot_pose_timeout_s. The control: the same pose from a volatile publisher, which a node that
+    starts later never gets (robot_pose none)."""
+    domain = fresh_domain()
+    client = Client(domain)
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    amcl = client.node.create_publisher(PoseWithCovarianceStamped, 'fastmap/robot_pose', qos)
+    amcl.publish(pose_msg(client.node, 'PoseWithCovarianceStamped', 5.0, 5.0, age_s=2.0))
+    proc = Process('completer', ['--ros-args', '-p', 'backend:=torch', '-p', 'threads:=1', '-p', 'goal:=bed',
+                                 '-p', 'robot_pose_timeout_s:=1.0'], tmp_path, domain)
+    goals = Goals(client, 'PoseWithCovarianceStamped', topic='fastmap/unused_pose')
+    try:
+        proc.wait_line(STARTUP)
+        line = proc.wait_line(f'robot pose: PoseWithCovarianceStamped on {NS}/fastmap/robot_pose')
+        assert ('latched' in line) == latched, line
+        time.sleep(1.5)  # the robot stands: AMCL sends nothing new, past robot_pose_timeout_s
+        client.publish_map(label_grid(maps[2], (45, 0)))
+        status = goals.status_for((45, 0))
+        assert status['robot_pose'] == ('used' if latched else 'none'), status
+        if latched:
+            assert status['distance_m'] is not None
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
 def test_goal_pose_hysteresis_and_goal_status(tmp_path, maps):
     """goal_pose is published again only when it moves more than goal_pose_min_change_m, the goal
     changes or the state changes; goal_status says seen / exploring / none with each completion."""

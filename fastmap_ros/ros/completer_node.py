@@ -74,9 +74,13 @@ POSE_TYPES = {'PoseStamped': (PoseStamped, lambda m: m.pose),
               'PoseWithCovarianceStamped': (PoseWithCovarianceStamped, lambda m: m.pose.pose),
               'Odometry': (Odometry, lambda m: m.pose.pose)}
 POSE_TYPE_NAMES = {f'{cls.__module__.split(".")[0]}/msg/{name}': name for name, (cls, _) in POSE_TYPES.items()}
-# best effort takes reliable and best-effort publishers alike (odometry is often best effort)
+# best effort takes reliable and best-effort publishers alike (odometry is often best effort) ...
 POSE_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
                       durability=DurabilityPolicy.VOLATILE)
+# ... but a latched publisher (AMCL's amcl_pose: reliable, transient local, published on change) gives
+# its last pose to a late subscriber only when that one asks for transient local too
+LATCHED_POSE_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 GOAL_STATES = ('seen', 'exploring', 'none')
 
 OUTPUT_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -308,6 +312,15 @@ class CompleterNode(LifecycleNode):
         (self._entities if into is None else into).append((destroy, entity))
         return entity
 
+    @staticmethod
+    def _drop(entity, into):
+        """Destroy an entity kept (_keep) in `into` now, and forget it there."""
+        for k, (destroy, kept) in enumerate(into):
+            if kept is entity:
+                del into[k]
+                destroy(kept)
+                return
+
     def _configure(self):
         p = {spec.name: spec.check(self.get_parameter(spec.name).value) for spec in settings.SETTINGS}
         model = self._model_arg
@@ -344,11 +357,11 @@ class CompleterNode(LifecycleNode):
                               durability=DURABILITIES[p['goal_durability']])
         self._keep(unsubscribe, self.create_subscription(String, p['goal_topic'], self._on_goal, goal_qos),
                    self._inputs)
-        if p['robot_pose_type'] != 'auto':
-            self._subscribe_robot_pose(p['robot_pose_type'])
-        else:
-            self._robot_probe = self._keep(self.destroy_timer, self.create_timer(
-                0.5, self._probe_robot_pose_type), self._inputs)
+        # subscribed as the publishers offer the pose: type (auto) and QoS (a latched one: LATCHED_POSE_QOS)
+        self._robot_sub = None
+        self._probe_robot_pose(p['robot_pose_type'])
+        self._robot_probe = self._keep(self.destroy_timer, self.create_timer(
+            1.0, lambda: self._probe_robot_pose(p['robot_pose_type'])), self._inputs)
         self._active = True
 
     def _deactivate(self):
@@ -464,7 +477,8 @@ class CompleterNode(LifecycleNode):
             for name in (COMPLETED_MAP, 'goal_likelihood'):
                 self._guidance[f'{name}/image'] = pub(Image, self._out(f'{name}/image'), OUTPUT_QOS)
         self._weights = ScoreWeights().with_settings(p)
-        self._robot = None  # (frame_id, x, y, stamp in ns) of the latest robot pose
+        # (frame_id, x, y, stamp in ns, from a latched on-change source) of the latest robot pose
+        self._robot = None
         self._robot_timeout_s = p['robot_pose_timeout_s']
         self._pose_min_change_m = p['goal_pose_min_change_m']
         self._sent_goal = None  # (goals, state, x, y) of the last goal_pose published
@@ -473,6 +487,7 @@ class CompleterNode(LifecycleNode):
         self._visited = ((), [], [])
         self._robot_topic = self.resolve_topic_name(p['robot_pose_topic'])
         self._robot_type = None  # the robot_pose_type subscribed (auto: once a publisher shows its type)
+        self._robot_latched = False  # subscribed with LATCHED_POSE_QOS
         self._robot_sub = None
         self._input_topics = ([p['input_topic']] if self.input_format == 'labels'
                               else layer_topics(p['input_topic'], self.layer_names))
@@ -678,9 +693,14 @@ class CompleterNode(LifecycleNode):
             response.map = msg
         return response
 
-    def _subscribe_robot_pose(self, type_name):
+    def _subscribe_robot_pose(self, type_name, latched: bool = False):
+        """latched: the publisher sends on change and keeps its last pose (transient local), so a
+        pose from it never goes stale while the robot stands; otherwise robot_pose_timeout_s applies.
+        Replaces the subscription there was."""
         cls, pose_of = POSE_TYPES[type_name]
-        self._robot_type = type_name
+        if self._robot_sub is not None:
+            self._drop(self._robot_sub, self._inputs)
+        self._robot_type, self._robot_latched = type_name, latched
 
         def on_pose(msg):
             position = pose_of(msg).position
@@ -688,25 +708,36 @@ class CompleterNode(LifecycleNode):
             if stamp == 0:  # unstamped: its age counts from its arrival
                 stamp = self.get_clock().now().nanoseconds
             with self._lock:
-                self._robot = (msg.header.frame_id, position.x, position.y, stamp)
+                self._robot = (msg.header.frame_id, position.x, position.y, stamp, latched)
 
         self._robot_sub = self._keep(self.destroy_subscription, self.create_subscription(
-            cls, self._robot_topic, on_pose, POSE_QOS), self._inputs)
+            cls, self._robot_topic, on_pose, LATCHED_POSE_QOS if latched else POSE_QOS), self._inputs)
 
-    def _probe_robot_pose_type(self):
-        """robot_pose_type auto: subscribe with the type the topic's first publisher offers."""
-        types = {info.topic_type for info in self.get_publishers_info_by_topic(self._robot_topic)}
+    def _probe_robot_pose(self, wanted: str):
+        """Subscribe to the robot pose as its publishers offer it: with the type they carry (wanted
+        'auto', else the one set, at once, best effort) and latched (LATCHED_POSE_QOS) where every
+        publisher of that type offers reliable, transient local delivery (AMCL), else best effort,
+        volatile; again when that changes."""
+        infos = self.get_publishers_info_by_topic(self._robot_topic)
+        types = {info.topic_type for info in infos}
         known = sorted(POSE_TYPE_NAMES[t] for t in types if t in POSE_TYPE_NAMES)
-        if known:
-            self._robot_probe.cancel()  # destroyed with the other inputs on deactivate
-            self._subscribe_robot_pose(known[0])
-            self.get_logger().info(f'robot pose: {known[0]} on {self._robot_topic}')
-        elif types:
-            count = self._throttle.ready('robot_pose_type', 30.0)
-            if count is not None:
-                self.get_logger().warning(
-                    f'{self._robot_topic} carries {", ".join(sorted(types))}: not a robot pose type '
-                    f'({", ".join(POSE_TYPES)}); not subscribed')
+        name = wanted if wanted != 'auto' else (known[0] if known else None)
+        if name is None:
+            if types:
+                count = self._throttle.ready('robot_pose_type', 30.0)
+                if count is not None:
+                    self.get_logger().warning(
+                        f'{self._robot_topic} carries {", ".join(sorted(types))}: not a robot pose type '
+                        f'({", ".join(POSE_TYPES)}); not subscribed')
+            return
+        offered = [i.qos_profile for i in infos if POSE_TYPE_NAMES.get(i.topic_type) == name]
+        latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL and
+                                        q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+        if self._robot_sub is not None and (self._robot_type, self._robot_latched) == (name, latched):
+            return
+        self._subscribe_robot_pose(name, latched)
+        self.get_logger().info(f'robot pose: {name} on {self._robot_topic} '
+                               f'({"latched, on change: never stale" if latched else "best effort"})')
 
     def _robot_cell(self, info, frame_id):
         """-> ((x, y) of the robot in the map's frame or None, why not: '' / stale / off_map / frame)."""
@@ -714,8 +745,8 @@ class CompleterNode(LifecycleNode):
             robot = self._robot
         if robot is None:
             return None, 'none'
-        frame, x, y, stamp = robot
-        if self._robot_timeout_s > 0:
+        frame, x, y, stamp, latched = robot
+        if self._robot_timeout_s > 0 and not latched:  # a latched source sends on change only
             age = (self.get_clock().now().nanoseconds - stamp) / 1e9
             if age > self._robot_timeout_s:
                 self._warn('robot_stale', 'robot pose too old',
