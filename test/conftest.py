@@ -28,6 +28,14 @@ for _k, _v in ENV.items():
     else:
         os.environ[_k] = _v
 TORCH_THREADS = 1  # a model trains beside the tests: torch runs on one thread unless a test asks
+# hypothesis keeps no example database (it would write .hypothesis/ into the source tree)
+os.environ['HYPOTHESIS_STORAGE_DIRECTORY'] = os.path.join(RUN_DIR, 'hypothesis')
+try:
+    from hypothesis import settings as _hypothesis_settings
+    _hypothesis_settings.register_profile('fastmap_ros', database=None)
+    _hypothesis_settings.load_profile('fastmap_ros')
+except ImportError:  # the hypothesis tests skip themselves
+    pass
 
 
 def pytest_sessionfinish(session):
@@ -35,17 +43,21 @@ def pytest_sessionfinish(session):
 
 
 @pytest.fixture(autouse=True)
-def isolated(monkeypatch, tmp_path_factory):
+def isolated(monkeypatch):
     """Each test starts in the run's environment (no $FASTMAP_BACKEND, the whitelisted ROS
-    variables), with an export cache of its own (module fixtures export into the run's) and on
+    variables), with an export cache of its own, removed after it (module fixtures export into the
+    run's), and on
     TORCH_THREADS torch threads, whatever an earlier test or in-process tool (demo.main, a FastMap
     with threads=N) changed; what it changes is undone."""
     import torch
     ros_env.apply(ENV, monkeypatch)
-    monkeypatch.setenv('FASTMAP_CACHE', str(tmp_path_factory.mktemp('fastmap_cache')))
+    # each test's export cache (ONNX graphs, tens of MB) in the run's folder, removed after the test
+    cache = tempfile.mkdtemp(prefix='fastmap_cache_', dir=RUN_DIR)
+    monkeypatch.setenv('FASTMAP_CACHE', cache)
     torch.set_num_threads(TORCH_THREADS)
     yield
     torch.set_num_threads(TORCH_THREADS)
+    shutil.rmtree(cache, ignore_errors=True)
 
 
 def _load_make_bags():

@@ -45,8 +45,9 @@ README_LAYERS = ['floor', 'chair', 'couch', 'potted plant', 'bed', 'toilet', 'tv
 
 
 def status(array, node_name):
+    """The node's status: named by its fully qualified name, so namespaced nodes report apart."""
     for s in array.status:
-        if s.name == f'fastmap_ros: {node_name}':
+        if s.name == f'fastmap_ros: {ros_env.run_namespace()}/{node_name}':
             return s
     return None
 
@@ -452,8 +453,10 @@ def test_executable_logs_and_stops_cleanly_on_signals(tmp_path, model):
             line = proc.wait_line(STARTUP)
             assert f'model {model.name} ' in line
             assert 'MB' in line and 'params' in line and 'threads=1' in line
-            assert f'{NS}/fastmap/semantic_map' in line and f'{NS}/fastmap/completed_map' in line
-            assert f'{NS}/fastmap/goal' in line and f'{NS}/fastmap/complete' in line
+            inputs, outputs = proc.wait_line('inputs: '), proc.wait_line('outputs under ')
+            assert f'{NS}/fastmap/semantic_map' in inputs and f'under {NS}/fastmap: completed_map,' in outputs
+            assert f'{NS}/fastmap/goal' in inputs and f'{NS}/fastmap/complete' in outputs
+            assert all(len(text) < 400 for text in (line, inputs, outputs, proc.wait_line('speed: ')))
         owned = {sig: own_shm_segments(proc.proc.pid) for sig, proc in procs.items()}
         codes = {sig: proc.stop(sig) for sig, proc in procs.items()}
         for sig, proc in procs.items():

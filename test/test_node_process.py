@@ -230,7 +230,8 @@ README_LAYERS = ['floor', 'chair', 'couch', 'potted plant', 'bed', 'toilet', 'tv
 
 
 def status_of(array, name='completer'):
-    return next((s for s in array.status if s.name == f'fastmap_ros: {name}'), None)
+    """The status of the node `name` (below the run's namespace), named by its fully qualified name."""
+    return next((s for s in array.status if s.name == f'fastmap_ros: {NS}/{name}'), None)
 
 
 def diag_values(s):
@@ -414,7 +415,8 @@ def test_the_installed_node_says_when_it_cannot_keep_up(tmp_path, maps):
     proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=chair')
     client = Client(proc.domain, diagnostics=True)
     try:
-        line = proc.wait_line(STARTUP)
+        proc.wait_line(STARTUP)
+        line = proc.wait_line('speed: ')
         assert 'one 224 x 224 map with a goal takes' in line and 'maps/s' in line, line
         big = np.kron(maps[-1], np.ones((6, 6), np.int8))  # 1344 x 1344: 36 windows a map, on any CPU slow
         client.wait_connected(client.maps)
@@ -499,7 +501,8 @@ def test_a_latched_goal_sent_before_the_node_started_is_taken(tmp_path, maps):
         proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', 'goal_durability:=transient_local',
                                domain=domain)
         try:
-            line = proc.wait_line(STARTUP)
+            proc.wait_line(STARTUP)
+            line = proc.wait_line('inputs: ')
             assert '(transient_local; now' in line, line
             assert 'goal: bed' in proc.wait_line('goal: ')
             msg = label_grid(maps[2], (31, 0))

@@ -55,8 +55,8 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
             line = proc.wait_line(STARTUP)
             assert f'[{ros_env.logger_name(ns + ".completer")}]' in line, line
             assert 'threads=1' in line and 'backend=torch' in line, line
-            assert f'input labels on {NS}/{ns}/fastmap/semantic_map' in line, line
-            assert f'service {NS}/{ns}/fastmap/complete' in line, line
+            assert f'inputs: labels on {NS}/{ns}/fastmap/semantic_map' in proc.wait_line('inputs: ')
+            assert f'service {NS}/{ns}/fastmap/complete' in proc.wait_line('outputs under ')
         clients = {ns: Client(domain, prefix=f'{ns}/fastmap', input_topic=f'{ns}/fastmap/semantic_map',
                               goal_topic=f'{ns}/fastmap/goal', outputs=('completed_map', OCCUPANCY))
                    for ns in procs}
@@ -85,6 +85,14 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
         # stays absolute, as nav2's diagnostics (/diagnostics, which the run remaps to <NS>/diagnostics)
         assert counts['diagnostics'] >= 2, counts
         assert user.count_publishers('r1/diagnostics') == 0 and user.count_publishers('r2/diagnostics') == 0
+        # ... and the two report apart on it, each under its fully qualified name
+        watch = Client(domain, diagnostics=True)
+        try:
+            for ns in procs:
+                status = watch.diag.wait(lambda a, ns=ns: status_of(a, f'{ns}/completer') is not None)
+                assert status_of(status, f'{ns}/completer').hardware_id == 'fastmap_ros'
+        finally:
+            watch.close()
         assert user.count_publishers('fastmap/completed_map') == 0
         assert user.count_subscribers('fastmap/semantic_map') == 0
     finally:

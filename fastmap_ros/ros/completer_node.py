@@ -433,6 +433,7 @@ class CompleterNode(LifecycleNode):
         self._goals = tuple(parse_goal(p['goal'], self.layer_names))
         self._pending = None
         self._last_job = None
+        self._rejected = None  # (stamp, reason) of a map rejected after the last valid one
         self._waiters = []
         self._stop = False
         self._layer_sets = LayerSets(len(self.layer_names), p['max_partial_sets'])
@@ -508,21 +509,25 @@ class CompleterNode(LifecycleNode):
         input_topic = self.resolve_topic_name(p['input_topic'])
         inputs_text = (input_topic if self.input_format == 'labels'
                        else f'{input_topic}/<layer> ({len(self._input_topics)} layer grids)')
-        outputs = ', '.join([full(COMPLETED_MAP), full('goal_likelihood'), full(COMPLETED_OCCUPANCY)]
-                            + ([full(COMPLETED_MAP) + '/<layer>'] if self.completer.publish_layers else [])
-                            + [full(name) for name in self._guidance]
-                            + [full('layers'), '/diagnostics'])
+        # relative to the output prefix, which the line names once
+        outputs = ', '.join([COMPLETED_MAP, 'goal_likelihood', COMPLETED_OCCUPANCY]
+                            + ([COMPLETED_MAP + '/<layer>'] if self.completer.publish_layers else [])
+                            + list(self._guidance) + ['layers'])
         preparing = (f' (preparing {model.preparing} in the background)'
                      if model.preparing else '')
-        self.get_logger().info(
-            f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
-            f'backend={model.backend}{preparing}, decoder={self._decoder_name()}, '
-            f'goal likelihood={self.completer.likelihood_in_use}, threads={p["threads"]}; '
-            f'input {self.input_format} on {inputs_text} '
-            f'({p["input_durability"]}), goal on {self.resolve_topic_name(self._goal_topic)} '
-            f'({p["goal_durability"]}; now {format_goal(self._goals, self.layer_names) or "none"}); '
-            f'robot pose on {self._robot_topic} '
-            f'({p["robot_pose_type"]}); output {outputs}; service {full("complete")}; {self._warmup_text()}')
+        # a few short lines; the model line last: once it is out, the node serves (tests wait for it)
+        log = self.get_logger()
+        log.info(f'inputs: {self.input_format} on {inputs_text} ({p["input_durability"]}); goal on '
+                 f'{self.resolve_topic_name(self._goal_topic)} ({p["goal_durability"]}; now '
+                 f'{format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot_topic} '
+                 f'({p["robot_pose_type"]})')
+        log.info(f'outputs under {full("complete").rsplit("/", 1)[0]}: {outputs}; /diagnostics; '
+                 f'service {full("complete")}')
+        log.info(f'speed: {self._warmup_text()}')
+        log.info(f'model {model.name} ({model.size_bytes / 1e6:.1f} MB, {model.num_params:,} params), '
+                 f'backend={model.backend}{preparing}, decoder={self._decoder_name()}, '
+                 f'goal likelihood={self.completer.likelihood_in_use}, '
+                 f'house completion={"on" if self.completer.house_in_use else "off"}, threads={p["threads"]}')
 
     def _warmup_text(self) -> str:
         if self._warmup is None:
@@ -691,6 +696,13 @@ class CompleterNode(LifecycleNode):
         msg = await waiter  # the worker answers every waiter, also when it stops
         if msg is not None:
             response.map = msg
+            with self._lock:
+                rejected = self._rejected
+            if rejected is not None:  # the latest map was dropped: this answer is an earlier map's
+                stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+                problem = (f'{self.output_topic("complete")}: the latest map (stamp {rejected[0]}) was '
+                           f'rejected ({rejected[1]}); answered with the last valid map (stamp {stamp})')
+                self._warn('service_stale', problem, problem)
         return response
 
     def _subscribe_robot_pose(self, type_name, latched: bool = False):
@@ -811,6 +823,8 @@ class CompleterNode(LifecycleNode):
             for topic, msg in msgs.items():
                 self._outputs[topic].publish(msg)
         except (MapFormatError, GoalError) as e:
+            with self._lock:
+                self._rejected = (job.stamp, str(e))  # the service says so while no later map is good
             self._warn(type(e).__name__, f'bad input: {e}',
                        f'dropped a bad input map (stamp {job.stamp}): {e}')
             return None
@@ -821,6 +835,7 @@ class CompleterNode(LifecycleNode):
             return None
         with self._lock:
             self._last_job = dataclasses.replace(job, fresh=False)
+            self._rejected = None
             self._stats['maps_completed'] += 1
             self._latency_ms = (time.monotonic() - job.received) * 1e3
             self._timings = result.timings
@@ -979,7 +994,7 @@ class CompleterNode(LifecycleNode):
             count = self._throttle.ready('behind')
             if count is not None:
                 self.get_logger().warning(line + _suppressed(count))
-        status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_name()}',
+        status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_fully_qualified_name()}',
                                   message=message, hardware_id='fastmap_ros',
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
         array = DiagnosticArray(status=[status])
