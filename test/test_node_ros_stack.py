@@ -262,6 +262,49 @@ def test_goal_pose_hysteresis_and_goal_status(tmp_path, maps):
     assert code == 0 and 'Traceback' not in proc.output, proc.output
 
 
+def room_with_a_hidden_pocket():
+    """A 6 m x 6 m room (5 cm cells) seen whole but for a pocket between a couch and the east wall,
+    which the couch wraps round, so no ray reaches it and no frontier leads to it."""
+    labels = np.zeros((120, 120), np.int8)
+    labels[5:115, 5:115] = 1
+    labels[35:86, 90:105] = 1 + 2  # the couch (layer 2) ...
+    labels[40:81, 100:105] = -1  # ... round the pocket behind it, against the wall (col 105 on)
+    return labels
+
+
+def test_a_robot_standing_on_the_pose_it_was_sent_gets_another_or_none(tmp_path):
+    """The installed node sends the robot to look behind the couch; once it stands there and the map
+    shows nothing new, the node never sends that pose again: each next exploring pose lies more than
+    0.5 m from every pose reached, and when none is left goal_status says none, with the reason."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed')
+    client = Client(proc.domain, diagnostics=True)
+    goals = Goals(client)
+    labels = room_with_a_hidden_pocket()
+    reached = []
+    try:
+        goals.send_robot(1.0, 3.0)
+        status = None
+        for k in range(30):
+            stamp = (61 + k, 0)
+            client.publish_map(label_grid(labels, stamp))
+            status = goals.status_for(stamp)
+            if status['state'] == 'none':
+                break
+            assert status['state'] == 'exploring' and status['robot_pose'] == 'used', status
+            xy = (status['x'], status['y'])
+            assert all(np.hypot(xy[0] - x, xy[1] - y) > 0.5 for x, y in reached), (xy, reached)
+            assert not reached or np.hypot(xy[0] - reached[-1][0], xy[1] - reached[-1][1]) > 0.25
+            reached.append(xy)
+            goals.send_robot(*xy)  # it drives there; the pocket stays unseen
+        assert reached, 'the node never sent the robot to look'
+        assert status['state'] == 'none', (status, reached)
+        assert status['reason'] in ('no reachable frontier', 'nothing left to reveal'), status
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
 def corridor(width=200):
     """A 1 m x 10 m corridor seen from column 40 to 159, unknown at both ends."""
     labels = np.full((20, width), 1, np.int8)

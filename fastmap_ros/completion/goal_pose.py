@@ -173,7 +173,8 @@ def near_cells(shape, cells, radius_m: float, resolution: float) -> np.ndarray:
     if not out.any():
         return out
     k = int(math.ceil(radius_m / resolution))
-    disk = np.hypot(*np.mgrid[-k:k + 1, -k:k + 1]) * resolution <= radius_m + 1e-9
+    # 1e-6: a resolution that travelled as float32 keeps the cells at radius_m
+    disk = np.hypot(*np.mgrid[-k:k + 1, -k:k + 1]) * resolution <= radius_m + 1e-6
     return ndimage.binary_dilation(out, disk)
 
 

@@ -22,7 +22,21 @@ def house_completion_config(**kw) -> GoalPriorConfig:
 
 
 def build_house_completion(d: dict) -> GoalPrior:
-    return GoalPrior(GoalPriorConfig.from_dict(d))
+    """The network of a config dict; its `offsets` (per-layer logit offsets fitted on val states after
+    training, scripts/calibrate_house.py; zeros without them) become the module's `offsets`."""
+    d = dict(d)
+    offsets = d.pop('offsets', None)
+    module = GoalPrior(GoalPriorConfig.from_dict(d))
+    module.offsets = torch.zeros(module.cfg.categories) if offsets is None else \
+        torch.tensor(offsets, dtype=torch.float32)
+    if module.offsets.shape != (module.cfg.categories,):
+        raise ValueError(f'house completion offsets need {module.cfg.categories} values')
+    return module
+
+
+def house_logits(module, x: torch.Tensor) -> torch.Tensor:
+    """The network's logits with its offsets (each moves one layer's 0.5 threshold)."""
+    return module(x) + module.offsets.view(1, -1, 1, 1)
 
 
 def layer_shares(true_labels: np.ndarray, layers: int = 16) -> np.ndarray:

@@ -13,7 +13,7 @@ import torch
 from scipy import ndimage
 
 from fastmap_ros.model.goal_prior import features_for
-from fastmap_ros.model.house_completion import upsample_probabilities
+from fastmap_ros.model.house_completion import house_logits, upsample_probabilities
 from fastmap_ros.model.layers import RESOLUTION_M
 from fastmap_ros.runtime.house_prior import _resample
 from fastmap_ros.runtime.tiling import model_grid_shape
@@ -31,13 +31,15 @@ def layer_probabilities(module, labels: np.ndarray, resolution: float) -> np.nda
     shape5 = model_grid_shape(labels.shape, resolution)
     labels5 = _resample(labels, shape5, RESOLUTION_M, resolution)
     x = torch.from_numpy(features_for(module, labels5)[None])
-    p5 = upsample_probabilities(module(x), shape5)
+    p5 = upsample_probabilities(house_logits(module, x), shape5)
     return np.ascontiguousarray(_resample(p5, labels.shape, resolution, RESOLUTION_M), np.float32)
 
 
-def blend_weight(observed: np.ndarray, resolution: float, near_m: float = HOUSE_BLEND_NEAR_M,
-                 far_m: float = HOUSE_BLEND_FAR_M) -> np.ndarray:
-    """float32 (H, W) in 0..1: the house completion's share in each cell (0 on observed cells)."""
+def blend_weight(observed: np.ndarray, resolution: float, near_m: float = None, far_m: float = None) -> np.ndarray:
+    """float32 (H, W) in 0..1: the house completion's share in each cell (0 on observed cells);
+    near_m, far_m: None for HOUSE_BLEND_NEAR_M, HOUSE_BLEND_FAR_M."""
+    near_m = HOUSE_BLEND_NEAR_M if near_m is None else near_m
+    far_m = HOUSE_BLEND_FAR_M if far_m is None else far_m
     observed = np.asarray(observed, bool)
     if not observed.any():
         return np.ones(observed.shape, np.float32)
