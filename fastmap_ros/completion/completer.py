@@ -21,7 +21,7 @@ from fastmap_ros import settings
 from fastmap_ros.completion.goals import GoalError
 from fastmap_ros.completion.topics import COMPLETED_MAP, GOAL_LIKELIHOOD, layer_topic_name
 from fastmap_ros.model.layers import RESOLUTION_M
-from fastmap_ros.runtime.house_map import blend, blend_weight, house_map_of
+from fastmap_ros.runtime.house_map import house_map_of
 from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.runtime.tiling import complete_map, complete_maps, model_grid_shape, WindowCache
@@ -122,7 +122,7 @@ def goal_where_likely(probs, likelihood, observed, goals, resolution: float, thr
 def windows_with_prior(house_prior, source: str, probs, likelihood, layers, observed, goals, house_map=None):
     """224 x 224 windows (as predict and eval complete them: probs (N, 16, 224, 224), likelihood,
     layers and observed, goals (N,)) finished as MapCompleter finishes a map: with house_map, each
-    window's unseen cells blended with the house-scale completion of that window; each window with a
+    window's unseen cells decided with the house-scale completion of that window; each window with a
     goal takes the goal prior in its unobserved cells (with_prior) and has its goal drawn only where
     likely (goal_where_likely). Without a prior (house_prior None) or with source 'marginal', the
     likelihood and goal layers are left as they are. -> (probs, likelihood), changed in place."""
@@ -132,8 +132,8 @@ def windows_with_prior(house_prior, source: str, probs, likelihood, layers, obse
     for i, goal in enumerate(goals):
         labels = np.where(observed[i], layers_to_labels(np.asarray(layers[i], np.float32)), -1)
         if house_map is not None and not observed[i].all():
-            house = house_map.layer_probabilities(labels, RESOLUTION_M)
-            probs[i] = blend(np.asarray(probs[i], np.float32), house, blend_weight(observed[i], RESOLUTION_M))
+            probs[i] = house_map.complete(np.asarray(probs[i], np.float32), labels, observed[i], RESOLUTION_M,
+                                          (int(goal),) if goal >= 1 else ())
         if goal < 1 or not with_goal_prior:
             continue
         prior = house_prior.probabilities(labels, (int(goal),), RESOLUTION_M)
@@ -331,8 +331,8 @@ class MapCompleter:
     def _finish(self, probs, likelihood, layers, observed, info, goals, input_labels, t0, model_ms):
         t_post = time.perf_counter()
         if self.house_in_use and not observed.all():
-            house = self.house_map.layer_probabilities(np.where(observed, input_labels, -1), info.resolution)
-            probs = blend(probs, house, blend_weight(observed, info.resolution))
+            # the unseen cells decided with the house-scale completion, which sees the whole map
+            probs = self.house_map.complete(probs, input_labels, observed, info.resolution, goals)
         source = self.likelihood_in_use
         if goals and source != 'marginal':
             # the house-scale prior sees the whole map: unobserved cells take it (or its geometric

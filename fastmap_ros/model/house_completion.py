@@ -6,8 +6,8 @@ The goal prior's U-Net (fastmap_ros.model.goal_prior: the same 20 cm input featu
 label grid, the same widths and global context), with one output per layer (floor, then the 15
 categories): the share of a 20 cm cell's 5 cm cells that hold that layer. Trained on robot states with
 perception noise on the inputs and the clean truth as the target (training/house_train.py). Its
-probabilities are brought to 5 cm cells bilinearly (`upsample_probabilities`); the completion blends
-them with the windows' in unseen cells (runtime/house_map.py).
+probabilities are brought to 5 cm cells bilinearly (`upsample_probabilities`); with the windows'
+they decide the unseen cells (runtime/house_map.py).
 """
 import numpy as np
 import torch
@@ -22,21 +22,17 @@ def house_completion_config(**kw) -> GoalPriorConfig:
 
 
 def build_house_completion(d: dict) -> GoalPrior:
-    """The network of a config dict; its `offsets` (per-layer logit offsets fitted on val states after
-    training, scripts/calibrate_house.py; zeros without them) become the module's `offsets`."""
+    """The network of a config dict; its `keep` and `add` (per-layer thresholds fitted on val states
+    after training, scripts/calibrate_house.py; runtime/house_map.py says how they decide) become the
+    module's attributes (None without them)."""
     d = dict(d)
-    offsets = d.pop('offsets', None)
+    thresholds = {k: d.pop(k, None) for k in ('keep', 'add')}
     module = GoalPrior(GoalPriorConfig.from_dict(d))
-    module.offsets = torch.zeros(module.cfg.categories) if offsets is None else \
-        torch.tensor(offsets, dtype=torch.float32)
-    if module.offsets.shape != (module.cfg.categories,):
-        raise ValueError(f'house completion offsets need {module.cfg.categories} values')
+    for name, values in thresholds.items():
+        if values is not None and len(values) != module.cfg.categories:
+            raise ValueError(f'house completion {name} thresholds need {module.cfg.categories} values')
+        setattr(module, name, values)
     return module
-
-
-def house_logits(module, x: torch.Tensor) -> torch.Tensor:
-    """The network's logits with its offsets (each moves one layer's 0.5 threshold)."""
-    return module(x) + module.offsets.view(1, -1, 1, 1)
 
 
 def layer_shares(true_labels: np.ndarray, layers: int = 16) -> np.ndarray:

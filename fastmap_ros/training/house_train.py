@@ -29,7 +29,7 @@ import torch.nn.functional as F
 from msg_adapters import labels_to_layers, layers_to_labels
 
 from fastmap_ros.model.goal_prior import prior_features
-from fastmap_ros.model.house_completion import (build_house_completion, house_completion_config, house_logits,
+from fastmap_ros.model.house_completion import (build_house_completion, house_completion_config,
                                                 layer_shares, upsample_probabilities)
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.explore_states import OUT as STATES
@@ -116,7 +116,7 @@ def loss_fn(logits, target, weight):
 def house_probabilities(module, labels: np.ndarray) -> np.ndarray:
     """float32 (16, H, W): the network's layer probabilities at 5 cm for a 5 cm label grid."""
     x = torch.from_numpy(prior_features(labels, distances=module.cfg.distance_features)[None])
-    return upsample_probabilities(house_logits(module, x), labels.shape)
+    return upsample_probabilities(module(x), labels.shape)
 
 
 def nearest_labels(labels: np.ndarray) -> np.ndarray:

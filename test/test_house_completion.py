@@ -1,0 +1,98 @@
+"""The house-scale completion on the default path: a generated home larger than one window, explored
+by a robot, completed through MapCompleter with the shipped model and scored against the truth on
+the cells the robot has not seen (training/robot_metrics.py), with nearest fill as the control and
+the same path with the house network replaced by a constant as the broken one."""
+import numpy as np
+import pytest
+
+from fastmap_ros.completion.completer import MapCompleter
+from fastmap_ros.model.layers import RESOLUTION_M
+from fastmap_ros.runtime.house_map import fuse, starting_point, through
+from fastmap_ros.training.house_train import nearest_labels
+from fastmap_ros.training.robot_metrics import RobotStateMetrics
+from fastmap_ros.worlds.homes import explore_home, synthetic_home
+from fastmap_ros.worlds.robot import World
+from msg_adapters import GridInfo
+
+
+def states(count=3):
+    """(truth labels, partial labels, observed, coverage) of robots half way through exploring
+    generated homes of 448 x 448 cells (four windows and more)."""
+    out = []
+    for seed in range(count):
+        layers, rooms = synthetic_home(40 + seed, 448, 448)
+        world = World(f'home{seed}', layers)
+        masks, _ = explore_home(layers, rooms, seed=seed, steps=2, coverage=0.5)
+        observed = masks[-1]
+        out.append((world.labels, np.where(observed, world.labels, -1).astype(np.int8), observed,
+                    float(observed[world.navigable].mean())))
+    return out
+
+
+def scores(complete, cases) -> dict:
+    m = RobotStateMetrics()
+    for truth, partial, observed, cover in cases:
+        m.add(truth, observed, complete(partial), cover)
+    return m.summary()
+
+
+@pytest.fixture(scope='module')
+def cases():
+    return states()
+
+
+def completer_run(completer):
+    def run(labels):
+        info = GridInfo(labels.shape[1], labels.shape[0], RESOLUTION_M, (0, 0, 0, 0, 0, 0, 1), 'map', (0, 0))
+        return completer.complete_labels(labels, info).labels
+    return run
+
+
+def test_the_shipped_model_has_a_calibrated_house_completion(model):
+    assert model.house is not None, 'the shipped model has no house completion'
+    completer = MapCompleter(model, reuse_windows=False)
+    assert completer.house_in_use
+    assert len(completer.house_map.keep) == 16 and len(completer.house_map.add) == 16
+    assert completer.house_map.keep[0] > 0.0, 'floor is never vetoed: the thresholds were not fitted'
+
+
+def test_the_default_path_keeps_floor_out_of_walls_and_outside_where_nearest_fill_paints_it(model, cases):
+    """On the unseen cells of generated homes, the default completion paints far less floor on
+    walls and outside the home than nearest fill and keeps the unseen mIoU near it; with the house
+    network replaced by a constant (no idea where the home ends) it paints as much as nearest fill."""
+    default = scores(completer_run(MapCompleter(model, reuse_windows=False)), cases)
+    nearest = scores(nearest_labels, cases)
+    print({k: (default[k], nearest[k]) for k in ('mIoU', 'free_IoU', 'floor_outside')})
+    assert default['floor_outside'] < 0.6 * nearest['floor_outside']
+    assert default['mIoU'] >= 0.9 * nearest['mIoU']
+    broken = MapCompleter(model, reuse_windows=False)
+    flat = broken.house_map.layer_probabilities
+
+    def constant(labels, resolution):
+        return np.full_like(flat(labels, resolution), 0.5)
+    broken.house_map.layer_probabilities = constant
+    control = scores(completer_run(broken), cases)
+    assert control['floor_outside'] > 0.8 * nearest['floor_outside'], control
+
+
+def test_fuse_keeps_vetoes_and_adds_by_the_house_probability():
+    start = np.zeros((2, 1, 4), np.float32)
+    start[0] = 1.0  # the start draws layer 0 everywhere, layer 1 nowhere
+    house = np.array([[[0.1, 0.3, 0.6, 0.9]], [[0.1, 0.3, 0.6, 0.9]]], np.float32)
+    observed = np.array([[True, False, False, False]])
+    out = fuse(start, house, observed, keep=[0.2, 0.0], add=[0.5, 0.5])
+    assert (out[0] >= 0.5).tolist() == [[True, True, True, True]]  # cell 0 is observed; 0.3 >= keep 0.2
+    assert (out[1] >= 0.5).tolist() == [[False, False, True, True]]  # added where the house says 0.5+
+    vetoed = fuse(start, house, observed, keep=[0.7, 0.0], add=[0.5, 0.5])
+    assert (vetoed[0] >= 0.5).tolist() == [[True, False, False, True]]
+    assert np.allclose(through(np.array([[[0.3]]]), [0.3]), 0.5)
+
+
+def test_the_start_is_nearest_fill_with_the_goal_layers_from_the_windows():
+    labels = np.full((1, 6), -1, np.int8)
+    labels[0, 0] = 3  # layer 2 seen at the left end
+    observed = labels >= 0
+    window = np.zeros((16, 1, 6), np.float32)
+    window[5] = 0.9  # the windows draw layer 5 (a goal) everywhere
+    start = starting_point(window, labels, observed, goals=(5,))
+    assert (start[2] == 1.0).all() and (start[5] == 0.9).all() and start[4].max() == 0.0
