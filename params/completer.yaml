@@ -18,9 +18,10 @@
     # cells around each patch and their nearest fill (no effect with a model that has none); false:
     # the tokenizer's patch decoder only, as in the paper. Settable at runtime.
     context_decoder: true
-    # true: unseen cells farther than half a metre from what was seen take the model file's house-
-    # scale completion, which sees the whole map (no effect with a model that has none); false:
-    # FastMap's 224 x 224 windows alone. Settable at runtime.
+    # true: unseen cells farther than 1 m from what was seen are decided by the model file's house-
+    # scale completion, which sees the whole map (from nearest fill, with its per-layer thresholds; no
+    # effect with a model that has none); false: FastMap's 224 x 224 windows alone. Settable at
+    # runtime.
     house_completion: true
     # labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one 0..100
     # percent grid per layer on input_topic/<layer>. One of: labels, layers.

@@ -56,23 +56,24 @@ def test_the_shipped_model_has_a_calibrated_house_completion(model):
     assert completer.house_map.keep[0] > 0.0, 'floor is never vetoed: the thresholds were not fitted'
 
 
-def test_the_default_path_keeps_floor_out_of_walls_and_outside_where_nearest_fill_paints_it(model, cases):
-    """On the unseen cells of generated homes, the default completion paints far less floor on
-    walls and outside the home than nearest fill and keeps the unseen mIoU near it; with the house
-    network replaced by a constant (no idea where the home ends) it paints as much as nearest fill."""
+def test_the_default_path_completes_unseen_rooms_where_nearest_fill_cannot(model, cases):
+    """On the unseen cells of generated homes the default completion finds far more of the unseen
+    floor (free-space IoU) than nearest fill, and keeps the unseen mIoU near it; with the house
+    network replaced by a constant, or by a spatially shuffled copy of its own output, it does not."""
     default = scores(completer_run(MapCompleter(model, reuse_windows=False)), cases)
     nearest = scores(nearest_labels, cases)
-    print({k: (default[k], nearest[k]) for k in ('mIoU', 'free_IoU', 'floor_outside')})
-    assert default['floor_outside'] < 0.6 * nearest['floor_outside']
+    assert default['free_IoU'] >= nearest['free_IoU'] + 8.0, (default, nearest)
     assert default['mIoU'] >= 0.9 * nearest['mIoU']
-    broken = MapCompleter(model, reuse_windows=False)
-    flat = broken.house_map.layer_probabilities
-
-    def constant(labels, resolution):
-        return np.full_like(flat(labels, resolution), 0.5)
-    broken.house_map.layer_probabilities = constant
-    control = scores(completer_run(broken), cases)
-    assert control['floor_outside'] > 0.8 * nearest['floor_outside'], control
+    rng = np.random.default_rng(0)
+    controls = {'constant': lambda p: np.full_like(p, 0.5),
+                'shuffled': lambda p: p[:, rng.permutation(p.shape[1])][:, :, rng.permutation(p.shape[2])]}
+    for name, broken_output in controls.items():
+        broken = MapCompleter(model, reuse_windows=False)
+        own = broken.house_map.layer_probabilities
+        broken.house_map.layer_probabilities = lambda labels, res, own=own, f=broken_output: f(own(labels, res))
+        control = scores(completer_run(broken), cases)
+        print(name, {k: (default[k], control[k], nearest[k]) for k in ('mIoU', 'free_IoU', 'floor_outside')})
+        assert control['free_IoU'] < default['free_IoU'] - 5.0 or control['mIoU'] < 0.9 * nearest['mIoU'], name
 
 
 def test_fuse_keeps_vetoes_and_adds_by_the_house_probability():

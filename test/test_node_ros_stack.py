@@ -18,6 +18,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 import ros_env
+from fastmap_ros.completion.goal_pose import SPENT_RADIUS_M
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_info, grid_values, labels_to_occupancy
 from node_process import (Client, fresh_domain, Inbox, NS, Process, result_of, stamp_of, STARTUP,
@@ -275,7 +276,8 @@ def room_with_a_hidden_pocket():
 def test_a_robot_standing_on_the_pose_it_was_sent_gets_another_or_none(tmp_path):
     """The installed node sends the robot to look behind the couch; once it stands there and the map
     shows nothing new, the node never sends that pose again: each next exploring pose lies more than
-    0.5 m from every pose reached, and when none is left goal_status says none, with the reason."""
+    SPENT_RADIUS_M from every pose reached, and when none is left goal_status says none, with the
+    reason."""
     proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed')
     client = Client(proc.domain, diagnostics=True)
     goals = Goals(client)
@@ -284,7 +286,7 @@ def test_a_robot_standing_on_the_pose_it_was_sent_gets_another_or_none(tmp_path)
     try:
         goals.send_robot(1.0, 3.0)
         status = None
-        for k in range(30):
+        for k in range(60):
             stamp = (61 + k, 0)
             client.publish_map(label_grid(labels, stamp))
             status = goals.status_for(stamp)
@@ -292,8 +294,7 @@ def test_a_robot_standing_on_the_pose_it_was_sent_gets_another_or_none(tmp_path)
                 break
             assert status['state'] == 'exploring' and status['robot_pose'] == 'used', status
             xy = (status['x'], status['y'])
-            assert all(np.hypot(xy[0] - x, xy[1] - y) > 0.5 for x, y in reached), (xy, reached)
-            assert not reached or np.hypot(xy[0] - reached[-1][0], xy[1] - reached[-1][1]) > 0.25
+            assert all(np.hypot(xy[0] - x, xy[1] - y) > SPENT_RADIUS_M for x, y in reached), (xy, reached)
             reached.append(xy)
             goals.send_robot(*xy)  # it drives there; the pocket stays unseen
         assert reached, 'the node never sent the robot to look'

@@ -47,7 +47,8 @@ FLOOR = 1  # label value of the floor layer (layer 0)
 GOAL_AREA_M2 = 2.0
 COMMIT_RADIUS_M = 3.0  # a candidate this near the previous pose continues the robot's way
 # a candidate this near an exploring pose the robot reached is spent: its unseen side is hidden from there
-SPENT_RADIUS_M = 0.5
+# (chosen on val: 0.5 m lost a Gibson val episode out of 30, docs/EVALUATION.md)
+SPENT_RADIUS_M = 0.25
 VISITED_RADIUS_M = 0.25  # ... and this near a cell the robot stood on: it stands there already
 NOTHING_TO_REVEAL = 'nothing left to reveal'
 NO_FRONTIER = 'no reachable frontier'

@@ -497,21 +497,16 @@ def _train_prior(args, t0):
 
 
 def _train_house(args, t0):
-    """Train (or resume) the house-scale completion, pick the snapshot with the best mean val mIoU of
-    the network alone (the val sets, clean and noisy), and write --init's model with it as a part."""
+    """Train (or resume) the house-scale completion and write --init's model with its last snapshot
+    as a part. The log's val figures are at threshold 0.5, where the calibrated network draws almost
+    nothing: fit its thresholds with scripts/calibrate_house.py, and compare snapshots after that."""
     from fastmap_ros.model.checkpoint import load_goal_prior, load_house_completion, read_metadata
     from fastmap_ros.training.house_train import HouseTrainConfig, train_house
     if not args.init:
         raise SystemExit('--stage house needs --init MODEL (the model file the completion is added to)')
     tc = HouseTrainConfig(**({'steps': args.steps} if args.steps else {}))
-    train_house(args.run_dir, _log, _steps, _save_state, _load_state, tc)
-    best, best_score = None, -1.0
-    with open(os.path.join(args.run_dir, 'train_log.jsonl')) as f:
-        for line in f:
-            r = json.loads(line)
-            scores = [v['mIoU'] for k, v in r.items() if k.endswith('_net') and v.get('mIoU') is not None]
-            if r.get('stage') == 'house' and scores and np.mean(scores) > best_score:
-                best, best_score = r['step'], float(np.mean(scores))
+    snapshot = train_house(args.run_dir, _log, _steps, _save_state, _load_state, tc)
+    best = int(snapshot.rsplit('step', 1)[1].split('.')[0]) if snapshot else tc.steps
     snapshot = os.path.join(args.run_dir, f'house_step{best}.safetensors')
     house_cfg = json.loads(read_metadata(snapshot)['config'])
     house = load_house_completion(snapshot, house_cfg)
@@ -519,9 +514,8 @@ def _train_house(args, t0):
     cfg = {**cfg, **house_cfg}
     out = args.output or os.path.join(args.run_dir, 'fastmap_house.safetensors')
     info = {**info, 'house_from': os.path.basename(snapshot), 'house_step': best,
-            'house_val_miou': round(best_score, 3),
             'house_trained_on': 'noisy exploration states of the train splits (params/splits.yaml)'}
     save_model(out, cfg, tokenizer, transformer, info, context=load_context_decoder(args.init, cfg),
                prior=load_goal_prior(args.init, cfg), house=house)
-    print(f'wrote {out} (house completion of step {best}, val mIoU {best_score:.2f}; '
-          f'{round(time.time() - t0)} s this invocation)')
+    print(f'wrote {out} (house completion of step {best}; {round(time.time() - t0)} s this invocation); '
+          'fit its thresholds with scripts/calibrate_house.py')
