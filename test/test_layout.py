@@ -64,3 +64,14 @@ def test_msg_adapters_import_neither_torch_nor_rclpy():
         names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
         names += [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module]
         assert not [n for n in names if n.split('.')[0] in ('torch', 'rclpy', 'fastmap_ros')], path
+
+
+def test_model_files_describe_the_project_not_rounds_of_work():
+    """The metadata of every shipped model file (config and info) names dates and runs, never a
+    "session" of work."""
+    from fastmap_ros.model.checkpoint import read_metadata
+    files = sorted((PACKAGE / 'model' / 'weights').rglob('*.safetensors'))
+    assert files
+    for path in files:
+        for key, value in read_metadata(str(path)).items():
+            assert 'session' not in value.lower(), f'{path.name} {key}: {value[:200]}'
