@@ -309,8 +309,10 @@ def run_node(client, layer_names, worlds, episodes, sense_m, compare=None):
         while True:
             answers[answer.kind] += 1
             robot_use[answer.status.get('robot_pose', 'no status')] += 1
+            navbench.remember(agent)  # the node's memory of poses, for the in-process plan
             if compare is not None and answer.status:
                 matches.append(_match(agent, answer, *compare))
+            agent.target = answer.cell if (answer.status or {}).get('state') == 'exploring' else None
             agent.plans += 1
             moved = agent.move_to(answer.cell) if answer.cell is not None else 0.0
             if answer.cell is None or moved == 0.0 and not agent.done:

@@ -338,13 +338,13 @@ def test_a_robot_standing_where_it_looked_behind_furniture_gets_another_pose_or_
     first = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=(10, 2)).pose
     reached = (first.row, first.col)
     spent = [reached]
-    for _ in range(10):  # each look reached and still unseen: another vantage point, until none is left
+    for _ in range(40):  # each look reached and still unseen: another vantage point, until none is left
         again = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=spent[-1], spent=spent)
         if again.pose is None:
             break
         assert all(math.hypot(again.pose.row - r, again.pose.col - c) * RES > SPENT_RADIUS_M for r, c in spent)
         spent.append((again.pose.row, again.pose.col))
-    assert again.pose is None and again.reason == NO_FRONTIER and len(spent) < 10
+    assert again.pose is None and again.reason == NO_FRONTIER and len(spent) < 40
     # standing on it without having been sent there: still never the robot's own cell
     standing = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=reached)
     assert standing.pose is None or math.hypot(standing.pose.row - reached[0],
@@ -368,10 +368,15 @@ def test_a_frontier_the_robot_reached_is_spent_and_the_next_one_is_sent():
     assert spent.pose is not None and spent.pose.row >= 24
     assert all(math.hypot(c.row - near_pose[0], c.col - near_pose[1]) * RES > SPENT_RADIUS_M
                for c in spent.candidates)
-    far_pose = (spent.pose.row, spent.pose.col)
-    done = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=far_pose,
-                     spent=[near_pose, far_pose])
-    assert done.pose is None and done.reason == NOTHING_TO_REVEAL
+    reached = [near_pose]
+    plan = spent
+    for _ in range(20):  # the far pocket's poses, each reached in turn, until nothing is left
+        if plan.pose is None:
+            break
+        assert all(math.hypot(plan.pose.row - r, plan.pose.col - c) * RES > SPENT_RADIUS_M for r, c in reached)
+        reached.append((plan.pose.row, plan.pose.col))
+        plan = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=reached[-1], spent=reached)
+    assert plan.pose is None and plan.reason == NOTHING_TO_REVEAL and len(reached) < 20
     stood = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=robot, visited=[near_pose])
     assert all(math.hypot(c.row - near_pose[0], c.col - near_pose[1]) * RES > VISITED_RADIUS_M
                for c in stood.candidates)

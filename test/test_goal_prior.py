@@ -85,6 +85,7 @@ def prior_model(tmp_path_factory):
         prior.head.bias.fill_(-4.0)
         prior.head.bias[BED - 1] = 3.0  # bed likely everywhere
     path = tmp_path_factory.mktemp('prior') / 'with_prior.safetensors'
+    cfg = {k: v for k, v in cfg.items() if k != 'house_completion'}  # the prior alone: no house completion
     save_model(str(path), {**cfg, 'goal_prior': prior_cfg}, tok, tr, info, context=context, prior=prior)
     return str(path)
 

@@ -27,6 +27,7 @@ def prior_model(tmp_path_factory):
     prior_cfg = GoalPriorConfig(widths=(8, 16, 16)).to_dict()
     prior = build_goal_prior(prior_cfg)
     path = tmp_path_factory.mktemp('prior_onnx') / 'random_prior.safetensors'
+    cfg = {k: v for k, v in cfg.items() if k != 'house_completion'}  # the prior alone: no house completion
     save_model(str(path), {**cfg, 'goal_prior': prior_cfg}, tok, tr, info, context=context, prior=prior)
     return str(path)
 

@@ -667,6 +667,8 @@ class CompleterNode(LifecycleNode):
         with self._lock:
             changed = goals != self._goals
             self._goals = goals
+            if changed:  # where the robot stood and looked counts for one goal only
+                self._visited = ((), [], [])
             if changed and self._pending is None and self._last_job is not None:
                 # re-complete the latest map so the likelihood follows the goal at once
                 self._pending = dataclasses.replace(self._last_job, received=time.monotonic(),

@@ -72,7 +72,8 @@ def far_cells(observed: np.ndarray, resolution: float) -> np.ndarray:
     observed = np.asarray(observed, bool)
     if not observed.any():
         return np.ones(observed.shape, bool)
-    return ndimage.distance_transform_edt(~observed) * resolution > HOUSE_NEAR_M
+    # 1e-6: a resolution that travelled as float32 (0.05000000074505806) keeps the cells at HOUSE_NEAR_M
+    return ndimage.distance_transform_edt(~observed) * resolution > HOUSE_NEAR_M + 1e-6
 
 
 def starting_point(window_probs: np.ndarray, labels: np.ndarray, observed: np.ndarray, goals=()) -> np.ndarray:

@@ -130,6 +130,14 @@ def _window(agent, context):
     return np.s_[y0:y0 + context, x0:x0 + context]
 
 
+def remember(agent):
+    """Before a plan, as the node remembers at each completion: where the robot stands, and the
+    exploring pose it was sent to last once it stands within ARRIVED_M of it (spent)."""
+    agent.stood.append(agent.pos)
+    if agent.target is not None and math.dist(agent.pos, agent.target) * RES <= ARRIVED_M:
+        agent.spent.append(agent.target)
+
+
 def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(), context=0, progress=None,
                sense_m: float = SENSE_M):
     """-> [Agent] after every episode ended, in episode order (agents advance in lockstep)."""
@@ -138,10 +146,8 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
         active = [a for a in agents if not a.done]
         if not active:
             return agents
-        for a in active:  # as the node remembers the robot's poses and the exploring poses it reached
-            a.stood.append(a.pos)
-            if a.target is not None and math.dist(a.pos, a.target) * RES <= ARRIVED_M:
-                a.spent.append(a.target)
+        for a in active:
+            remember(a)
         for a, plan in zip(active, _plans(policy, active, completer, weights, context)):
             a.plans += 1
             a.target = (plan.pose.row, plan.pose.col) if plan.pose is not None and not plan.goal_seen else None
