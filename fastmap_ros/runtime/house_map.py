@@ -35,17 +35,22 @@ from fastmap_ros.runtime.tiling import model_grid_shape
 
 EPS = 1e-6
 HOUSE_NEAR_M = 1.0  # unseen cells this near a seen one keep the windows' values (chosen on val)
+NEVER = 0.99  # an add threshold this high adds nothing (scripts/calibrate_house.py's "never")
 
 
 @torch.no_grad()
-def layer_probabilities(module, labels: np.ndarray, resolution: float) -> np.ndarray:
+def layer_probabilities(module, labels: np.ndarray, resolution: float, channels=None) -> np.ndarray:
     """float32 (16, H, W): the house completion's probability of each layer in each cell of a label
-    grid (int, -1 unknown) of `resolution` metres a cell (the network's own, before any threshold)."""
+    grid (int, -1 unknown) of `resolution` metres a cell (the network's own, before any threshold);
+    channels: only these layers (indices), in that order."""
     labels = np.asarray(labels)
     shape5 = model_grid_shape(labels.shape, resolution)
     labels5 = _resample(labels, shape5, RESOLUTION_M, resolution)
     x = torch.from_numpy(features_for(module, labels5)[None])
-    p5 = upsample_probabilities(module(x), shape5)
+    logits = module(x)
+    if channels is not None:
+        logits = logits[:, list(channels)]
+    p5 = upsample_probabilities(logits, shape5)
     return np.ascontiguousarray(_resample(p5, labels.shape, resolution, RESOLUTION_M), np.float32)
 
 
@@ -94,13 +99,16 @@ class HouseMap:
         layers = module.cfg.categories
         self.keep = np.asarray(getattr(module, 'keep', None) or [0.0] * layers, np.float32)
         self.add = np.asarray(getattr(module, 'add', None) or [0.5] * layers, np.float32)
+        # the layers the house decides on; the others (keep 0, add at NEVER or above) keep the start's
+        self.active = np.flatnonzero((self.keep > 0) | (self.add < NEVER))
         self._key, self._probs = None, None
 
     def layer_probabilities(self, labels: np.ndarray, resolution: float) -> np.ndarray:
+        """(len(active), H, W): the network's probabilities of the active layers."""
         labels = np.ascontiguousarray(labels, np.int8)
         key = (labels.shape, float(resolution), hashlib.blake2b(labels.data, digest_size=16).digest())
         if key != self._key:
-            self._probs = layer_probabilities(self.module, labels, resolution)
+            self._probs = layer_probabilities(self.module, labels, resolution, self.active)
             self._key = key
         return self._probs
 
@@ -113,7 +121,9 @@ class HouseMap:
         labels = np.where(observed, labels, -1)
         house = self.layer_probabilities(labels, resolution)
         start = starting_point(window_probs, labels, observed, goals)
-        return np.where(far[None], fuse(start, house, observed, self.keep, self.add), window_probs)
+        k = self.active
+        start[k] = fuse(start[k], house, observed, self.keep[k], self.add[k])
+        return np.where(far[None], start, window_probs)
 
 
 def house_map_of(model):
