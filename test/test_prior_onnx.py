@@ -151,3 +151,28 @@ def test_an_ort_backend_is_prepared_only_with_its_prior_graph(exported, monkeypa
     tiny = make_tiny_model(tmp_path / 'tiny.safetensors')  # no prior: its token graph is enough
     open(backends.cache_paths(tiny, backends.file_sha256(tiny))['onnx'], 'wb').close()
     assert not backends.has_prior(tiny) and backends.is_prepared(tiny, 'onnx', 1)
+
+
+def test_the_house_completion_runs_on_onnx_runtime_like_the_prior(model):
+    """The shipped model's house completion, the same U-Net with 16 outputs, goes through the same
+    export: its graph equals torch (logits within 1e-4, probabilities within 1e-5) on a map of any
+    size, the ORT backends pick it (part "house"), the torch ones do not; its graph is cached beside
+    the prior's."""
+    import numpy as np
+    from fastmap_ros.model.goal_prior import features_for
+    from fastmap_ros.runtime.house_map import layer_probabilities
+    from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
+    assert backends.select_prior(model, 'torch', 1, part='house') == ('torch', None)
+    name, runner = backends.select_prior(model, 'onnx', 1, part='house')
+    assert name == 'onnx'
+    _, labels, masks = explore_sequence(5, 200, 264)
+    partial = partial_labels(labels, masks[1])
+    x = features_for(model.house, partial)[None]
+    with torch.no_grad():
+        expected = model.house(torch.from_numpy(x)).numpy()
+    assert np.abs(runner(x) - expected).max() < 1e-4  # logits up to about 10: float32 rounding
+    on_ort = layer_probabilities(model.house, partial, 0.05, logits=runner)
+    assert np.abs(on_ort - layer_probabilities(model.house, partial, 0.05)).max() < 1e-5
+    sha = backends.file_sha256(model.path)
+    paths = backends.cache_paths(model.path, sha)
+    assert os.path.isfile(paths['house']) and paths['house'] != paths['prior']

@@ -16,7 +16,8 @@ library versions and CPU (model name and the instruction-set flags that change k
 so a decision made on another CPU is not reused; not cached when an ORT backend failed or when the
 CPU was busy with other work during the timing (cpu_busy()): the next load measures again.
 The ORT backends also run the goal prior's U-Net on ONNX Runtime (fp32, runtime/prior_onnx.py), from
-`<stem>.<sha16>.p<version>.prior.onnx`; the torch backends run it on torch (select_prior()).
+`<stem>.<sha16>.p<version>.prior.onnx`, and the house completion's (the same U-Net with other outputs)
+from `<stem>.<sha16>.p<version>.house.onnx`; the torch backends run them on torch (select_prior()).
 Nothing here is required to run: any failure logs a warning and the model runs on torch.
 
 is_prepared() says whether a backend would load without exporting or measuring; prepare() does that
@@ -51,6 +52,9 @@ PER_WINDOW = ('onnx-int8',)
 GATE_MIN_AGREEMENT = 0.98  # token argmax agreement with torch fp32 on masked positions
 GATE_WINDOWS = 8
 ENV_BACKEND = 'FASTMAP_BACKEND'  # default backend when none is passed (else 'torch')
+# the model's U-Nets that the ORT backends run on ONNX Runtime (prior_onnx): FastMap attribute and
+# model config key of each (the goal prior, the house-scale completion)
+UNET_PARTS = {'prior': 'goal_prior', 'house': 'house_completion'}
 
 
 def file_sha256(path: str) -> str:
@@ -123,7 +127,7 @@ def cache_paths(model_path: str, sha: str) -> dict:
     stem = f'{os.path.splitext(os.path.basename(model_path))[0]}.{sha[:16]}'
     key = f'{stem}.g{GRAPH_VERSION}'
     names = {'onnx': f'{key}.onnx', 'onnx-int8': f'{key}.int8.onnx', 'decision': f'{key}.auto.json',
-             'prior': f'{stem}.p{prior_onnx.PRIOR_GRAPH_VERSION}.prior.onnx'}
+             **{part: f'{stem}.p{prior_onnx.PRIOR_GRAPH_VERSION}.{part}.onnx' for part in UNET_PARTS}}
     folder = user_cache_dir()
     if not _writable(folder):
         folder = os.path.join(tempfile.gettempdir(), f'fastmap_ros-{os.getuid() if hasattr(os, "getuid") else 0}')
@@ -199,8 +203,8 @@ def _versions() -> str:
 
 
 def ensure_export(model, kind: str, paths: dict, sha: str, force: bool = False) -> bool:
-    """Make the cached graph of this kind ('onnx', 'onnx-int8' or 'prior') unless it is there (or
-    force). -> whether it was made now."""
+    """Make the cached graph of this kind ('onnx', 'onnx-int8', 'prior' or 'house') unless it is there
+    (or force). -> whether it was made now."""
     path = paths[kind]
     if os.path.isfile(path) and not force:
         return False
@@ -209,8 +213,8 @@ def ensure_export(model, kind: str, paths: dict, sha: str, force: bool = False) 
     with onnx_backend.quiet():
         if kind == 'onnx':
             onnx_backend.export_onnx(model.tokenizer, model.transformer, path, meta)
-        elif kind == 'prior':
-            prior_onnx.export_prior(model.prior, path, meta)
+        elif kind in UNET_PARTS:
+            prior_onnx.export_prior(getattr(model, kind), path, meta)
         else:
             ensure_export(model, 'onnx', paths, sha)
             onnx_backend.quantize_int8(paths['onnx'], path, meta)
@@ -239,37 +243,42 @@ def load_runner(model, kind: str, threads: int, paths: dict, sha: str):
         path, threads, expect, per_window=kind in PER_WINDOW))
 
 
-def load_prior_runner(model, threads: int, paths: dict, sha: str):
-    """PriorRunner on the cached prior graph (_open_cached)."""
+def load_prior_runner(model, threads: int, paths: dict, sha: str, part: str = 'prior'):
+    """PriorRunner on the cached graph of a U-Net part ('prior' or 'house', _open_cached)."""
     expect = {'fastmap_sha256': sha, 'fastmap_prior_graph': prior_onnx.PRIOR_GRAPH_VERSION}
-    return _open_cached(model, 'prior', paths, sha, lambda path: prior_onnx.PriorRunner(path, threads, expect))
+    return _open_cached(model, part, paths, sha, lambda path: prior_onnx.PriorRunner(path, threads, expect))
 
 
-def select_prior(model, backend: str, threads: int = None, export: bool = True):
-    """-> (name, runner) for the goal prior's U-Net of a model whose token step runs on `backend`:
-    ('onnx', PriorRunner) for the ORT backends, ('torch', None) for the torch ones and for a model
-    without a prior. export=False: only a graph already cached (a serving model is never traced).
-    Never raises: an ORT problem logs a warning and gives ('torch', None)."""
-    if model.prior is None or backend not in ORT_BACKENDS:
+UNET_NAMES = {'prior': 'the goal prior', 'house': 'the house completion'}
+
+
+def select_prior(model, backend: str, threads: int = None, export: bool = True, part: str = 'prior'):
+    """-> (name, runner) for a U-Net part of a model ('prior': the goal prior, 'house': the house
+    completion) whose token step runs on `backend`: ('onnx', PriorRunner) for the ORT backends,
+    ('torch', None) for the torch ones and for a model without that part. export=False: only a graph
+    already cached (a serving model is never traced). Never raises: an ORT problem logs a warning and
+    gives ('torch', None)."""
+    if getattr(model, part, None) is None or backend not in ORT_BACKENDS:
         return 'torch', None
     try:
         import torch
         threads = int(threads or torch.get_num_threads())
         sha = file_sha256(model.path)
         paths = cache_paths(model.path, sha)
-        if not export and not os.path.isfile(paths['prior']):
-            log.warning('fastmap: no cached graph of the goal prior (%s); it runs on torch', paths['prior'])
+        if not export and not os.path.isfile(paths[part]):
+            log.warning('fastmap: no cached graph of %s (%s); it runs on torch', UNET_NAMES[part], paths[part])
             return 'torch', None
-        return 'onnx', load_prior_runner(model, threads, paths, sha)
-    except Exception as e:  # noqa: BLE001 - the prior runs on torch whatever went wrong here
-        log.warning('fastmap: the goal prior on ONNX Runtime failed (%s: %s); it runs on torch', type(e).__name__, e)
+        return 'onnx', load_prior_runner(model, threads, paths, sha, part)
+    except Exception as e:  # noqa: BLE001 - the U-Net runs on torch whatever went wrong here
+        log.warning('fastmap: %s on ONNX Runtime failed (%s: %s); it runs on torch', UNET_NAMES[part],
+                    type(e).__name__, e)
         return 'torch', None
 
 
-def has_prior(model_path: str) -> bool:
-    """Whether a model file has a goal prior (from its metadata alone)."""
+def has_prior(model_path: str, part: str = 'prior') -> bool:
+    """Whether a model file has a U-Net part ('prior', 'house'; from its metadata alone)."""
     from fastmap_ros.model.checkpoint import read_metadata
-    return 'goal_prior' in json.loads(read_metadata(model_path).get('config', '{}'))
+    return UNET_PARTS[part] in json.loads(read_metadata(model_path).get('config', '{}'))
 
 
 def measure(runners: dict, n: int = GATE_WINDOWS, min_observed: float = 0.5, repeats: int = 5) -> dict:
@@ -379,8 +388,9 @@ def is_prepared(model_path: str, backend: str, threads: int) -> bool:
         sha = file_sha256(model_path)
         paths = cache_paths(model_path, sha)
 
-        def graphs(name):  # an ORT backend's graph, and the prior's where the model has one
-            return os.path.isfile(paths[name]) and (not has_prior(model_path) or os.path.isfile(paths['prior']))
+        def graphs(name):  # an ORT backend's graph, and each U-Net's where the model has it
+            return os.path.isfile(paths[name]) and all(
+                not has_prior(model_path, part) or os.path.isfile(paths[part]) for part in UNET_PARTS)
         if backend in ORT_BACKENDS:
             return graphs(backend)
         _, entry = _cached_decision(paths, sha, threads)

@@ -39,15 +39,16 @@ NEVER = 0.99  # an add threshold this high adds nothing (scripts/calibrate_house
 
 
 @torch.no_grad()
-def layer_probabilities(module, labels: np.ndarray, resolution: float, channels=None) -> np.ndarray:
+def layer_probabilities(module, labels: np.ndarray, resolution: float, channels=None, logits=None) -> np.ndarray:
     """float32 (16, H, W): the house completion's probability of each layer in each cell of a label
     grid (int, -1 unknown) of `resolution` metres a cell (the network's own, before any threshold);
-    channels: only these layers (indices), in that order."""
+    channels: only these layers (indices), in that order; logits: the network as a function of its
+    numpy input (None: module on torch; FastMap.house_logits: ONNX Runtime with the ORT backends)."""
     labels = np.asarray(labels)
     shape5 = model_grid_shape(labels.shape, resolution)
     labels5 = _resample(labels, shape5, RESOLUTION_M, resolution)
-    x = torch.from_numpy(features_for(module, labels5)[None])
-    logits = module(x)
+    x = features_for(module, labels5)[None]
+    logits = torch.from_numpy(logits(x)) if logits is not None else module(torch.from_numpy(x))
     if channels is not None:
         logits = logits[:, list(channels)]
     p5 = upsample_probabilities(logits, shape5)
@@ -94,8 +95,8 @@ class HouseMap:
     """The house completion of a model with its last result kept (keyed by the label grid's bytes,
     shape and resolution), and its keep / add thresholds (the model config's, 0.5 without them)."""
 
-    def __init__(self, module):
-        self.module = module
+    def __init__(self, module, logits=None):
+        self.module, self.logits = module, logits
         layers = module.cfg.categories
         self.keep = np.asarray(getattr(module, 'keep', None) or [0.0] * layers, np.float32)
         self.add = np.asarray(getattr(module, 'add', None) or [0.5] * layers, np.float32)
@@ -108,7 +109,7 @@ class HouseMap:
         labels = np.ascontiguousarray(labels, np.int8)
         key = (labels.shape, float(resolution), hashlib.blake2b(labels.data, digest_size=16).digest())
         if key != self._key:
-            self._probs = layer_probabilities(self.module, labels, resolution, self.active)
+            self._probs = layer_probabilities(self.module, labels, resolution, self.active, self.logits)
             self._key = key
         return self._probs
 
@@ -127,5 +128,6 @@ class HouseMap:
 
 
 def house_map_of(model):
-    """A FastMap's HouseMap; None for a model without a house completion."""
-    return HouseMap(model.house) if getattr(model, 'house', None) is not None else None
+    """A FastMap's HouseMap, its network on the model's house backend (FastMap.house_logits); None
+    for a model without a house completion."""
+    return HouseMap(model.house, model.house_logits) if getattr(model, 'house', None) is not None else None

@@ -76,6 +76,7 @@ class FastMap:
         else:
             self.backend, self._runner = select_backend(self, backend, threads)
         self.prior_backend, self._prior_runner = select_prior(self, self.backend, self._threads)
+        self.house_backend, self._house_runner = select_prior(self, self.backend, self._threads, part='house')
 
     def _prepare_backend(self, backend, on_backend):
         try:
@@ -83,6 +84,8 @@ class FastMap:
             if chosen:  # auto: the child's choice, so that its measurement is not made again here
                 name, runner = select_backend(self, chosen, self._threads)
                 self.prior_backend, self._prior_runner = select_prior(self, name, self._threads, export=False)
+                self.house_backend, self._house_runner = select_prior(self, name, self._threads, export=False,
+                                                                      part='house')
                 self._runner, self.backend = runner, name  # the next call uses it
         except Exception as e:  # noqa: BLE001 - stay on torch
             backend_log.warning('fastmap: backend %s not prepared (%s); staying on torch', backend, e)
@@ -110,6 +113,15 @@ class FastMap:
             return runner(x)
         with torch.no_grad():
             return self.prior(torch.from_numpy(np.ascontiguousarray(x, np.float32))).numpy()
+
+    def house_logits(self, x: np.ndarray) -> np.ndarray:
+        """The house completion's logits (1, 16, h, w) for its input x (1, C, h, w) float32, on its
+        backend (house_backend)."""
+        runner = self._house_runner
+        if runner is not None:
+            return runner(x)
+        with torch.no_grad():
+            return self.house(torch.from_numpy(np.ascontiguousarray(x, np.float32))).numpy()
 
     @property
     def name(self) -> str:
