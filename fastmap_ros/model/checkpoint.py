@@ -11,6 +11,7 @@ from safetensors.torch import save_file
 from fastmap_ros.model.config import build_kind, DEFAULTS, _merge
 from fastmap_ros.model.context_decoder import build_context_decoder, ContextDecoder
 from fastmap_ros.model.goal_prior import build_goal_prior, GoalPrior
+from fastmap_ros.model.house_completion import build_house_completion
 from fastmap_ros.model.layers import NUM_LAYERS
 from fastmap_ros.model.tokenizer import BitVAE
 from fastmap_ros.model.transformer import MaskTransformer
@@ -94,23 +95,23 @@ def load_context_decoder(path: str, cfg: dict):
     return module
 
 
+def _load_unet(path: str, cfg: dict, key: str, part: str, build):
+    """A U-Net part of a model file (eval mode) built from cfg[key], or None where cfg has no key."""
+    if key not in cfg:
+        return None
+    module = build(cfg[key])
+    _load_state(module, _read_part(path, part), path, part)
+    return module
+
+
 def load_goal_prior(path: str, cfg: dict):
     """The model file's goal prior (eval mode), or None where its config has none."""
-    if 'goal_prior' not in cfg:
-        return None
-    module = build_goal_prior(cfg['goal_prior'])
-    _load_state(module, _read_part(path, 'prior'), path, 'prior')
-    return module
+    return _load_unet(path, cfg, 'goal_prior', 'prior', build_goal_prior)
 
 
 def load_house_completion(path: str, cfg: dict):
     """The model file's house-scale completion (eval mode), or None where its config has none."""
-    if 'house_completion' not in cfg:
-        return None
-    from fastmap_ros.model.house_completion import build_house_completion
-    module = build_house_completion(cfg['house_completion'])
-    _load_state(module, _read_part(path, 'house'), path, 'house')
-    return module
+    return _load_unet(path, cfg, 'house_completion', 'house', build_house_completion)
 
 
 def load_model(path: str = None):
