@@ -110,6 +110,25 @@ def test_goal_change_then_service(node, maps):
     proc.wait_line('goal: none')
 
 
+def test_after_a_rejected_map_the_service_says_its_answer_is_an_earlier_map(node, maps):
+    """A map with labels out of range is dropped; the service then answers with the last valid map,
+    stamped as that map, and logs that the latest was rejected; a valid map after it ends that."""
+    proc, client = node
+    good = label_grid(maps[3], (700, 0))
+    client.publish_map(good)
+    bad = label_grid(maps[3], (701, 0))
+    bad.data = [100 if v == 1 else v for v in bad.data]  # a 0/100 occupancy grid on the label topic
+    client.wait_connected(client.maps)
+    client.maps.publish(bad)
+    proc.wait_line('dropped a bad input map (stamp (701, 0))')
+    assert stamp_of(client.call().map) == (700, 0)
+    line = proc.wait_line('the latest map (stamp (701, 0)) was rejected')
+    assert 'answered with the last valid map (stamp (700, 0))' in line, line
+    client.publish_map(label_grid(maps[3], (702, 0)))
+    assert stamp_of(client.call().map) == (702, 0)
+    assert 'stamp (702, 0)) was rejected' not in proc.output
+
+
 def test_service_before_any_map_returns_an_empty_grid_and_then_works(tmp_path, maps):
     proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1')
     client = Client(proc.domain)

@@ -837,7 +837,8 @@ class CompleterNode(LifecycleNode):
             return None
         with self._lock:
             self._last_job = dataclasses.replace(job, fresh=False)
-            self._rejected = None
+            if job.fresh:  # a new map, not the last one completed again (a service call, a goal change)
+                self._rejected = None
             self._stats['maps_completed'] += 1
             self._latency_ms = (time.monotonic() - job.received) * 1e3
             self._timings = result.timings
