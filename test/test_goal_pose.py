@@ -345,8 +345,9 @@ def test_a_robot_standing_where_it_looked_behind_furniture_gets_another_pose_or_
         assert all(math.hypot(again.pose.row - r, again.pose.col - c) * RES > SPENT_RADIUS_M for r, c in spent)
         spent.append((again.pose.row, again.pose.col))
     assert again.pose is None and again.reason == NO_FRONTIER and len(spent) < 40
-    # standing on it without having been sent there: still never the robot's own cell
-    standing = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=reached)
+    # standing on it without having been sent there (its own cell in visited, as the node passes it):
+    # still never the robot's own cell
+    standing = plan_goal(observed, partial, np.zeros(labels.shape), [CHAIR], RES, robot=reached, visited=[reached])
     assert standing.pose is None or math.hypot(standing.pose.row - reached[0],
                                                standing.pose.col - reached[1]) * RES > VISITED_RADIUS_M
 

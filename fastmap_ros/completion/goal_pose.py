@@ -27,8 +27,9 @@ towards +row) facing the expected goal.
   dropped within SPENT_RADIUS_M of an exploring pose the robot was sent to and reached (spent):
   standing there, facing it, did not show what lies behind (furniture, an object's corner hides it
   from every ray), so going back would not either; and within VISITED_RADIUS_M of a cell the robot
-  stood on (visited, its own cell among them), so the robot is never sent to where it stands. With
-  every candidate dropped the plan is empty and says why (GoalPlan.reason).
+  stood on (visited, which the node and navbench give with the robot's own cell), so the robot is
+  never sent to where it stands. With every candidate dropped the plan is empty and says why
+  (GoalPlan.reason). Without that memory (nearest-frontier exploration) every frontier counts.
 
 The node (fastmap_ros.ros) and `python -m fastmap_ros navbench` both plan through plan_goal().
 """
@@ -187,8 +188,9 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     likelihood float (H, W) 0..1 (or 0..100 int8 percent, scaled); goals: goal layer indices (empty:
     no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None;
     previous: (row, col) of the frontier pose the robot was sent to last, or None; visited: (row,
-    col) cells the robot has stood on while looking for these goals (the robot's cell counts too);
-    spent: (row, col) of the exploring poses it was sent to and reached."""
+    col) cells the robot has stood on while looking for these goals, its own cell among them (the
+    node and navbench pass it so); spent: (row, col) of the exploring poses it was sent to and
+    reached."""
     goals = tuple(int(g) for g in goals)
     if not goals:
         return GoalPlan()
@@ -214,8 +216,9 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
             pose = _closer_look(goal_cells.astype(np.float32), free, dist, resolution, weights)
         if pose is not None:
             return GoalPlan(pose, [pose], goal_seen=True)
-    stood = list(visited) + ([robot] if robot is not None else [])
-    dropped = near_cells(free.shape, stood, VISITED_RADIUS_M, resolution) | \
+    # the caller's memory only (the node and navbench put the robot's cell in visited): without one,
+    # as nearest-frontier exploration is, every frontier counts
+    dropped = near_cells(free.shape, visited, VISITED_RADIUS_M, resolution) | \
         near_cells(free.shape, spent, SPENT_RADIUS_M, resolution)
     region = likely_region(likelihood, observed) if weights.goal_dist > 0 or robot is None else None
     onward = geodesic(free | region, region) if region is not None else np.zeros(free.shape)
