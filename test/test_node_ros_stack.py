@@ -386,9 +386,11 @@ def test_package_log_lines_reach_rosout(tmp_path):
     paths = cache_paths(str(model), file_sha256(str(model)))
     graph = paths['onnx']
     Path(graph).write_bytes(b'not an onnx graph')
-    # the prior's graph there too (corrupt as well): the backend counts as prepared, so the node
-    # itself loads the graphs at start and logs what it finds, rather than a background child
-    Path(paths['prior']).write_bytes(b'not an onnx graph')
+    # the goal prior's and the house completion's graphs there too (corrupt as well): the backend
+    # counts as prepared, so the node itself loads the graphs at start and logs what it finds, rather
+    # than a background child
+    for part in ('prior', 'house'):
+        Path(paths[part]).write_bytes(b'not an onnx graph')
     domain = fresh_domain()
     client = Client(domain)
     latched = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
