@@ -550,3 +550,22 @@ def test_equals_the_live_node(tiny_path, capsys, tmp_path, bag_path):
             mine = offline['/fastmap/' + name, t]
             assert_grids_close(outs[name], mine, labels=name == 'completed_map')
     assert {goal for _, _, goal in played} == {'chair', 'potted plant'}
+
+
+def test_the_documented_options_give_what_map_completer_gives_with_those_settings(
+        tiny_path, capsys, tmp_path, bag_path):
+    """--window-overlap, --likelihood-smoothing, --no-reuse-windows and --output-prefix (the README's
+    bag options) reach the completion: the bag equals MapCompleter with the same settings, under the
+    prefix given, and differs from the defaults' bag."""
+    src = bag_path('explore_labels.mcap')
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'opts.mcap', '--window-overlap', 0.5,
+                     '--likelihood-smoothing', 3.0, '--no-reuse-windows', '--output-prefix', '/robot1/fastmap')
+    assert rc == 0, err
+    msgs, _ = read(tmp_path / 'opts.mcap')
+    got = {(topic.replace('/robot1/fastmap/', '/fastmap/'), t): raw for topic, _, t, raw in msgs
+           if topic.startswith('/robot1/fastmap/')}
+    assert not [m for m in msgs if m[0].startswith('/fastmap/completed')]
+    same = MapCompleter(FastMap(tiny_path, threads=1), overlap=0.5, smoothing=3.0, reuse_windows=False)
+    assert_same_outputs(got, expected(same, read(src)[0], explore_goal))
+    defaults = expected(MapCompleter(FastMap(tiny_path, threads=1)), read(src)[0], explore_goal)
+    assert any(got[k] != defaults[k] for k in got if k[0] == '/fastmap/goal_likelihood')
