@@ -1,23 +1,23 @@
-"""The house-scale completion (fastmap_ros.model.house_completion) on a map of any size and
-resolution: resampled to the model's 5 cm cells, the whole map in one network call, the layer
-probabilities returned in the input geometry; and how they decide the unseen cells together with
-the windows' completion.
+"""The house-scale completion (fastmap_ros.model.house_completion) on a map of any size and resolution:
+resampled to the model's 5 cm cells, the whole map in one network call, the layer probabilities
+returned in the input geometry; and how they decide the unseen cells together with the windows'
+completion.
 
 Copying the nearest observed label is right where what was seen goes on (a room's floor past its
 frontier, the rest of a half-seen bed) and wrong where it does not (floor painted behind every wall,
 out of the home); far from what was seen it beats FastMap's windows on a robot's maps
 (docs/EVALUATION.md), near it the windows are as good and draw the goal (objmask50's half-seen
-windows are mostly near). The house completion knows the home's extent and what lies in rooms
-nobody has seen, but only as a calibrated, mostly low probability. So an unseen cell within
-HOUSE_NEAR_M of a seen one keeps the windows' values; one farther starts from nearest fill (the goal
-layers from the windows), and each layer has two thresholds on the house probability, fitted on val
-robot states (scripts/calibrate_house.py): the cell keeps the layer it starts with where the house
-probability is at least `keep` (the house vetoes what it is
-sure is not there), and gets a layer it does not start with where the house probability is at least
-`add`. `fuse` gives that decision as probabilities, so the 0.5 threshold of every later step
-(labels, occupancy, the goal draw) applies it: fused = min(start, house through keep) where the
-start draws the layer, house through add elsewhere (a probability "through t" is 0.5 at t).
-HouseMap keeps the last map's result, so a map sent again costs no network call."""
+windows are mostly near). The house completion knows the home's extent and what lies in rooms nobody
+has seen, but only as a calibrated, mostly low probability. So an unseen cell within HOUSE_NEAR_M of
+a seen one keeps the windows' values; one farther starts from nearest fill (the goal layers from the
+windows), and each layer has two thresholds on the house probability, fitted on val robot states
+(scripts/calibrate_house.py): the cell keeps the layer it starts with where the house probability is
+at least `keep` (the house vetoes what it is sure is not there), and gets a layer it does not start
+with where the house probability is at least `add`. `fuse` gives that decision as probabilities, so
+the 0.5 threshold of every later step (labels, occupancy, the goal draw) applies it: fused =
+min(start, house through keep) where the start draws the layer, house through add elsewhere (a
+probability "through t" is 0.5 at t). HouseMap keeps the last map's result, so a map sent again
+costs no network call."""
 import hashlib
 
 import numpy as np
