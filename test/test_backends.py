@@ -233,17 +233,51 @@ def test_auto_decision_is_cached(small, tmp_path, monkeypatch):
         [entry['cpu'], 'Intel(R) Xeon(R) Platinum|amx_bf16,avx512f'])
 
 
-def test_auto_decision_made_on_a_busy_cpu_is_not_reused(small, tmp_path, monkeypatch):
-    measured = []
+def test_auto_decision_made_on_a_busy_cpu_is_measured_once_more_on_an_idle_one(small, tmp_path, monkeypatch):
+    """Timed under load (a robot stack starting): cached and used while the CPU stays busy, so the
+    measurement does not run at every start; measured again at the first idle start, then cached."""
+    measured, busy = [], [True]
     monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, []))
-    monkeypatch.setattr(backends, 'cpu_busy', lambda: True)
+    monkeypatch.setattr(backends, 'cpu_busy', lambda: busy[0])
     monkeypatch.setattr(backends, 'measure', lambda runners, **kw: measured.append(1) or {
         k: {'agreement': 1.0, 'ms': 1.0 if k == 'onnx' else 5.0} for k in runners})
     path = make_tiny_model(tmp_path / 'm.safetensors')
+    decision = backends.cache_paths(path, backends.file_sha256(path))['decision']
     for _ in range(2):
         assert FastMap(path, threads=1, backend='auto').backend == 'onnx'
-    assert measured == [1, 1] and not backends.is_prepared(path, 'auto', 1)
-    assert not os.path.exists(backends.cache_paths(path, backends.file_sha256(path))['decision'])
+    assert measured == [1] and backends.is_prepared(path, 'auto', 1)
+    (entry,) = backends._read_json(decision)['decisions'].values()
+    assert entry['cpu_busy'] is True
+    busy[0] = False
+    assert not backends.is_prepared(path, 'auto', 1)  # the node has a child measure it, not its worker
+    for _ in range(2):
+        assert FastMap(path, threads=1, backend='auto').backend == 'onnx'
+    assert measured == [1, 1] and backends.is_prepared(path, 'auto', 1)
+    (entry,) = backends._read_json(decision)['decisions'].values()
+    assert entry['cpu_busy'] is False
+
+
+def test_auto_measurement_is_locked_machine_wide(small, tmp_path, monkeypatch):
+    """A second process that measures while the first holds the lock waits, then reads the first
+    one's decision: held here, the lock makes another process's flock fail."""
+    import subprocess
+    import sys
+    monkeypatch.setattr(onnx_backend, 'export_onnx', _fake_exporter(small, []))
+    monkeypatch.setattr(backends, 'cpu_busy', lambda: False)
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    paths = backends.cache_paths(path, backends.file_sha256(path))
+    lock = paths['decision'][:-len('.json')] + '.lock'
+    probe = ('import fcntl, sys\nf = open(sys.argv[1], "a")\n'
+             'try:\n    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)\nexcept OSError:\n    sys.exit(3)\n')
+    seen = []
+
+    def measure(runners, **kw):
+        seen.append(subprocess.run([sys.executable, '-c', probe, lock]).returncode)
+        return {k: {'agreement': 1.0, 'ms': 1.0 if k == 'onnx' else 5.0} for k in runners}
+    monkeypatch.setattr(backends, 'measure', measure)
+    assert FastMap(path, threads=1, backend='auto').backend == 'onnx'
+    assert seen == [3]  # held during the measurement
+    assert subprocess.run([sys.executable, '-c', probe, lock]).returncode == 0  # released after it
 
 
 # /proc/cpuinfo lines of the two kinds of CPU this project runs on (flags shortened)
@@ -356,3 +390,24 @@ def test_background_preparation_can_be_cancelled(small, tmp_path):
     while model.preparing and time.monotonic() < deadline:
         time.sleep(0.05)
     assert model.preparing is None and model.backend == 'torch'
+
+
+def test_the_preparing_child_runs_at_low_cpu_priority(tmp_path):
+    """backends.prepare's child (the node's background export and auto's timing) lowers its own
+    priority before its heavy imports, so a robot stack starting beside it gets the CPU first."""
+    from fastmap_ros.runtime import prepare as prepare_module
+    path = make_tiny_model(tmp_path / 'm.safetensors')
+    nice = []
+
+    def watch(proc):  # the niceness field of /proc/PID/stat, polled while the child runs
+        while proc.poll() is None and not nice:
+            try:
+                with open(f'/proc/{proc.pid}/stat') as f:
+                    value = int(f.read().rpartition(')')[2].split()[16])
+            except (OSError, ValueError, IndexError):
+                break
+            if value != os.nice(0):
+                nice.append(value)
+            time.sleep(0.01)
+    assert backends.prepare(path, 'torch', 1, started=watch) == 'torch'
+    assert nice == [os.nice(0) + prepare_module.CHILD_NICENESS]

@@ -13,8 +13,11 @@ sha16 the first 16 hex digits of the checkpoint's sha256 and version onnx_backen
 graphs also carry the full sha256 as metadata; one that does not load or match is exported again.
 auto's decision is cached in `<stem>.<sha16>.g<version>.auto.json`, per thread count, core count,
 library versions and CPU (model name and the instruction-set flags that change kernels: cpu_key()),
-so a decision made on another CPU is not reused; not cached when an ORT backend failed or when the
-CPU was busy with other work during the timing (cpu_busy()): the next load measures again.
+so a decision made on another CPU is not reused; not cached when an ORT backend failed. A decision
+timed while the CPU was busy with other work (cpu_busy(): a robot stack starting beside the node) is
+cached marked so, used while the CPU stays busy, and measured once more at the first start that finds
+the CPU idle; so the measurement runs once per machine (and once more at most). Measurements take a
+machine-wide lock (`<stem>.<sha16>.g<version>.auto.lock`): two nodes starting at once measure once.
 The ORT backends also run the goal prior's U-Net on ONNX Runtime (fp32, runtime/prior_onnx.py), from
 `<stem>.<sha16>.p<version>.prior.onnx`, and the house completion's (the same U-Net with other outputs)
 from `<stem>.<sha16>.p<version>.house.onnx`; the torch backends run them on torch (select_prior()).
@@ -24,6 +27,8 @@ is_prepared() says whether a backend would load without exporting or measuring; 
 work in a child process (`python -m fastmap_ros.runtime.prepare MODEL --backend B --threads N`), so that a
 running model (the node's, see FastMap(background=True)) is not traced while it serves maps.
 """
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
@@ -324,14 +329,45 @@ def _write_json(path: str, data: dict):
 
 
 def _cached_decision(paths: dict, sha: str, threads: int):
-    """-> (the decision file's data, auto's cached entry for this checkpoint and key, or None)."""
+    """-> (the decision file's data, auto's cached entry for this checkpoint and key, or None). An
+    entry timed on a busy CPU counts while the CPU is still busy; on an idle one it is measured again."""
     cached = _read_json(paths['decision'])
     entry = cached.get('decisions', {}).get(_decision_key(threads)) if cached.get('sha256') == sha else None
+    if entry and entry.get('cpu_busy') and not cpu_busy():
+        entry = None
     return cached, entry
+
+
+@contextlib.contextmanager
+def _decision_lock(paths: dict):
+    """Hold the machine-wide lock of auto's measurement (a second process waits, then reads the
+    decision the first one cached). Without a lock file (a read-only cache) nothing is held."""
+    try:
+        f = open(paths['decision'][:-len('.json')] + '.lock', 'a')
+    except OSError:
+        yield
+        return
+    with f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
 
 
 def decide_auto(model, threads: int, paths: dict, sha: str):
     """-> (name, runner) of auto's choice, from the cached decision or measured now."""
+    cached, entry = _cached_decision(paths, sha, threads)
+    if entry:
+        name = entry['backend']
+        log.info('fastmap: auto backend %s (cached decision in %s)', name, paths['decision'])
+        return name, _runner(model, name, threads, paths, sha)
+    with _decision_lock(paths):
+        return _measure_auto(model, threads, paths, sha)
+
+
+def _measure_auto(model, threads: int, paths: dict, sha: str):
+    """decide_auto under its lock: the decision another process cached meanwhile, or measured now."""
     key = _decision_key(threads)
     cached, entry = _cached_decision(paths, sha, threads)
     if entry:
@@ -352,13 +388,14 @@ def decide_auto(model, threads: int, paths: dict, sha: str):
     log.info('fastmap: auto backend %s (%s)', name, ', '.join(
         f'{k} {v["ms"]:.1f} ms/window agreement {v["agreement"]:.4f}' for k, v in results.items()))
     if busy:
-        log.info('fastmap: the CPU was busy with other work during the timing; the decision is not cached')
-    if errors or busy:  # not cached: the next load tries the export (or the timing) again
+        log.info('fastmap: the CPU was busy with other work during the timing; the decision is measured '
+                 'again at the first start on an idle CPU')
+    if errors:  # not cached: the next load tries the export again
         return name, (None if name == 'torch' else runners[name])
     data = cached if cached.get('sha256') == sha else {'sha256': sha, 'decisions': {}}
     data['decisions'][key] = {'backend': name, 'results': results, 'gate_min_agreement': GATE_MIN_AGREEMENT,
                               'gate_windows': GATE_WINDOWS, 'time': time.strftime('%Y-%m-%dT%H:%M:%S'),
-                              'cpu': cpu_key()}
+                              'cpu': cpu_key(), 'cpu_busy': busy}
     _write_json(paths['decision'], data)
     return name, (None if name == 'torch' else runners[name])
 

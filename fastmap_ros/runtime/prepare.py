@@ -8,6 +8,8 @@ import sys
 import threading
 import time
 
+CHILD_NICENESS = 10  # added to the child's niceness (lowest priority is 19)
+
 
 def _exit_with_parent(parent: int):
     """End this process once its parent is gone: a parent stopped between starting this child and
@@ -26,6 +28,10 @@ def main(argv=None):
     ap.add_argument('--threads', type=int, default=None)
     ap.add_argument('--parent', type=int, default=None, help='end when this process (the caller) is gone')
     args = ap.parse_args(argv)
+    try:  # the work is in the background of a starting robot stack: give its processes the CPU first
+        os.nice(CHILD_NICENESS)
+    except OSError:
+        pass
     threading.Thread(target=_exit_with_parent, args=(args.parent or os.getppid(),), daemon=True).start()
     # the heavy imports (torch) only once the watch runs: the parent may stop while they load
     from fastmap_ros.runtime.backends import BACKENDS
