@@ -13,6 +13,7 @@ INPUT_TOPIC_NAME = 'fastmap/semantic_map'
 GOAL_TOPIC_NAME = 'fastmap/goal'
 OUTPUT_PREFIX_NAME = 'fastmap'
 ROBOT_POSE_TOPIC_NAME = 'fastmap/robot_pose'
+OCCUPANCY_TOPIC_NAME = 'map'  # slam_toolbox's and map_server's, in the node's namespace
 
 
 def absolute(name: str) -> str:
@@ -25,7 +26,7 @@ INPUT_TOPIC = absolute(INPUT_TOPIC_NAME)
 GOAL_TOPIC = absolute(GOAL_TOPIC_NAME)
 OUTPUT_PREFIX = absolute(OUTPUT_PREFIX_NAME)
 BACKENDS = ('auto', 'torch', 'torch-bf16', 'onnx', 'onnx-int8')
-INPUT_FORMATS = ('labels', 'layers')
+INPUT_FORMATS = ('labels', 'layers', 'occupancy')
 DURABILITIES = ('volatile', 'transient_local')
 GAIN_STATS = ('max', 'mean', 'region')
 GOAL_LIKELIHOODS = ('prior', 'fused', 'marginal')
@@ -71,9 +72,20 @@ SETTINGS = (
             runtime=True),
     Setting('input_format', 'labels',
             'labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one '
-            '0..100 percent grid per layer on input_topic/<layer>.', choices=INPUT_FORMATS),
+            '0..100 percent grid per layer on input_topic/<layer>, all with one stamp; occupancy: a robot '
+            "stack's maps, an occupancy grid (0 free, 100 occupied, -1 unknown; slam_toolbox's /map) on "
+            'occupancy_topic for the geometry and 0..100 category grids on input_topic/<layer> for any '
+            'subset of the layers, each at its own resolution and origin (the latest of each).',
+            choices=INPUT_FORMATS),
     Setting('input_topic', INPUT_TOPIC_NAME,
             "Input map topic (or the layer topics' prefix); relative names resolve in the node's namespace."),
+    Setting('occupancy_topic', OCCUPANCY_TOPIC_NAME,
+            "input_format occupancy: the occupancy grid (nav_msgs/OccupancyGrid, read with "
+            'occupancy_free_thresh and occupancy_occupied_thresh) whose geometry the completion has.',
+            node_only=True),
+    Setting('occupancy_durability', 'transient_local',
+            'QoS durability of occupancy_topic: transient_local (latched, as slam_toolbox and map_server '
+            "publish it and nav2's static layer reads it) or volatile.", choices=DURABILITIES, node_only=True),
     Setting('goal_topic', GOAL_TOPIC_NAME, 'std_msgs/String goal category names.'),
     Setting('output_prefix', OUTPUT_PREFIX_NAME,
             "Prefix of the output topics and the service; relative: in the node's namespace."),
@@ -125,11 +137,13 @@ SETTINGS = (
             lo=0.0, hi=100.0, runtime=True, node_only=True),
     Setting('occupancy_free_thresh', 0.25,
             'completed_occupancy: an unobserved, completed cell whose occupancy probability (1 - floor '
-            'probability) is below this is free (0), as map_server\'s free_thresh.',
+            'probability) is below this is free (0), as map_server\'s free_thresh; input_format '
+            'occupancy: an input cell below this occupancy (value / 100) is floor.',
             lo=0.0, hi=1.0, runtime=True, node_only=True),
     Setting('occupancy_occupied_thresh', 0.65,
             'completed_occupancy: above this occupancy probability a completed cell is occupied (100); '
-            'between the two thresholds unknown (-1), as map_server\'s occupied_thresh.',
+            'between the two thresholds unknown (-1), as map_server\'s occupied_thresh; input_format '
+            'occupancy: an input cell above it has no layer (a wall), between the two it is unknown.',
             lo=0.0, hi=1.0, runtime=True, node_only=True),
     Setting('goal_gain_m', 15.0,
             'Goal pose score: metres of path that a frontier with a certain goal within '

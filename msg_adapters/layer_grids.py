@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from msg_adapters.errors import LabelRangeError, LayerMismatchError
+from msg_adapters.errors import LabelRangeError, LayerMismatchError, MapFormatError
 from msg_adapters.grid import grid_info, grid_values, to_int8
 
 UNKNOWN_PERCENT = -1
@@ -37,22 +37,37 @@ def percent_to_probs(values):
     return probs, known
 
 
-def stack_layer_grids(msgs, num_layers=16, max_cells=None):
+def stack_layer_grids(msgs, num_layers=16, max_cells=None, names=None):
     """Probabilities float32 (C, H, W), observed bool (H, W) and GridInfo of C layer grids.
 
     The grids must share geometry and stamp: layers from different map updates do not
-    describe one map. A cell is observed where every layer knows it.
+    describe one map. A cell is observed where every layer knows it. names: the topic of each
+    grid, which an error names (else 'layer grid i').
     """
     if len(msgs) != num_layers:
         raise LayerMismatchError(f'expected {num_layers} layer grids, got {len(msgs)}')
-    infos = [grid_info(msg, max_cells=max_cells) for msg in msgs]
+    names = list(names) if names is not None else [f'layer grid {i}' for i in range(len(msgs))]
+    infos = []
+    for name, msg in zip(names, msgs):
+        try:
+            infos.append(grid_info(msg, max_cells=max_cells))
+        except MapFormatError as e:
+            raise type(e)(f'{name}: {e}') from None
     first = infos[0]
-    for index, info in enumerate(infos):
+    for name, info in zip(names, infos):
         if not info.same_geometry(first):
-            raise LayerMismatchError(f'layer grid {index} geometry {info} differs from {first}')
+            raise LayerMismatchError(f'{name}: info (geometry) {info} differs from {names[0]}\'s {first}')
         if info.stamp != first.stamp:
             raise LayerMismatchError(
-                f'layer grid {index} stamp {info.stamp} differs from {first.stamp}')
-    values = np.stack([grid_values(msg, info) for msg, info in zip(msgs, infos)])
-    probs, known = percent_to_probs(values)
+                f'{name}: header.stamp {info.stamp} differs from {names[0]}\'s {first.stamp}')
+    values = []
+    for name, msg, info in zip(names, msgs, infos):
+        try:
+            values.append(grid_values(msg, info))
+            if values[-1].size and (values[-1].min() < UNKNOWN_PERCENT or values[-1].max() > 100):
+                raise LabelRangeError(f'data: percent values must be in {UNKNOWN_PERCENT}..100, '
+                                      f'got {values[-1].min()}..{values[-1].max()}')
+        except MapFormatError as e:
+            raise type(e)(e.args[0] if str(e).startswith(name) else f'{name}: {e}') from None
+    probs, known = percent_to_probs(np.stack(values))
     return probs, known.all(axis=0), first

@@ -24,10 +24,20 @@
     # runtime.
     house_completion: true
     # labels: one label grid (-1 unknown, 0 empty, 1+i layer i) on input_topic; layers: one 0..100
-    # percent grid per layer on input_topic/<layer>. One of: labels, layers.
+    # percent grid per layer on input_topic/<layer>, all with one stamp; occupancy: a robot stack's
+    # maps, an occupancy grid (0 free, 100 occupied, -1 unknown; slam_toolbox's /map) on
+    # occupancy_topic for the geometry and 0..100 category grids on input_topic/<layer> for any subset
+    # of the layers, each at its own resolution and origin (the latest of each). One of: labels,
+    # layers, occupancy.
     input_format: "labels"
     # Input map topic (or the layer topics' prefix); relative names resolve in the node's namespace.
     input_topic: "fastmap/semantic_map"
+    # input_format occupancy: the occupancy grid (nav_msgs/OccupancyGrid, read with
+    # occupancy_free_thresh and occupancy_occupied_thresh) whose geometry the completion has.
+    occupancy_topic: "map"
+    # QoS durability of occupancy_topic: transient_local (latched, as slam_toolbox and map_server
+    # publish it and nav2's static layer reads it) or volatile. One of: volatile, transient_local.
+    occupancy_durability: "transient_local"
     # std_msgs/String goal category names.
     goal_topic: "fastmap/goal"
     # Prefix of the output topics and the service; relative: in the node's namespace.
@@ -80,12 +90,13 @@
     # Settable at runtime.
     goal_pose_min_change_m: 0.5
     # completed_occupancy: an unobserved, completed cell whose occupancy probability (1 - floor
-    # probability) is below this is free (0), as map_server's free_thresh. Range 0.0..1.0. Settable at
-    # runtime.
+    # probability) is below this is free (0), as map_server's free_thresh; input_format occupancy: an
+    # input cell below this occupancy (value / 100) is floor. Range 0.0..1.0. Settable at runtime.
     occupancy_free_thresh: 0.25
     # completed_occupancy: above this occupancy probability a completed cell is occupied (100);
-    # between the two thresholds unknown (-1), as map_server's occupied_thresh. Range 0.0..1.0.
-    # Settable at runtime.
+    # between the two thresholds unknown (-1), as map_server's occupied_thresh; input_format
+    # occupancy: an input cell above it has no layer (a wall), between the two it is unknown. Range
+    # 0.0..1.0. Settable at runtime.
     occupancy_occupied_thresh: 0.65
     # Goal pose score: metres of path that a frontier with a certain goal within goal_gain_radius_m is
     # worth. Range 0.0..100.0. Settable at runtime.

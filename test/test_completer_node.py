@@ -184,9 +184,9 @@ def test_runtime_parameters(ros):
                                                Parameter('goal_gain_stat', value='median')]).successful
     assert node.completer.smoothing == 0.0
     assert node.set_parameters([Parameter('goal_gain_stat', value='max')])[0].successful
-    assert node._weights.gain_stat == 'max'
+    assert node._guidance.weights.gain_stat == 'max'
     assert node.set_parameters([Parameter('goal_gain_stat', value='mean')])[0].successful
-    assert node._weights.gain_stat == 'mean'
+    assert node._guidance.weights.gain_stat == 'mean'
     # the default decoder is the shipped model's context decoder; false gives the paper's patch decoder
     assert node.completer.model.context is not None
     assert node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'context'

@@ -378,3 +378,34 @@ def test_import_needs_neither_rclpy_nor_torch():
               "assert not loaded, loaded")
     subprocess.run([sys.executable, '-c', script], check=True,
                    cwd=Path(__file__).resolve().parents[1])
+
+
+# --- occupancy input (msg_adapters.occupancy_input) ---------------------------------------------
+def test_occupancy_values_read_with_map_servers_thresholds():
+    from msg_adapters.occupancy_input import occupancy_labels
+    values = np.array([[-1, 0, 24, 25, 50, 65, 66, 100]], np.int8)
+    np.testing.assert_array_equal(occupancy_labels(values, 0.25, 0.65), [[-1, 1, 1, -1, -1, -1, 0, 0]])
+    with pytest.raises(LabelRangeError, match='occupancy values must be in -1..100'):
+        occupancy_labels(np.array([[101]]))
+
+
+def test_resample_takes_the_cell_under_each_centre_with_origins_and_yaw():
+    from msg_adapters.occupancy_input import resample
+    coarse = GridInfo(3, 2, 0.1, (-0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map')
+    values = np.array([[1, 2, 3], [4, 5, 6]], np.int8)
+    fine = GridInfo(4, 4, 0.05, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map')
+    np.testing.assert_array_equal(resample(values, coarse, fine), [[2, 2, 3, 3], [2, 2, 3, 3],
+                                                                     [5, 5, 6, 6], [5, 5, 6, 6]])
+    # a grid turned by 90 degrees, origin (0.2, 0): its columns run along +y, its rows along -x
+    turned = GridInfo(2, 2, 0.1, (0.2, 0.0, 0.0, 0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)), 'map')
+    np.testing.assert_array_equal(resample(np.array([[1, 2], [3, 4]], np.int8), turned, fine),
+                                  [[3, 3, 1, 1], [3, 3, 1, 1], [4, 4, 2, 2], [4, 4, 2, 2]])
+    far = GridInfo(2, 2, 0.05, (5.0, 5.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map')
+    assert (resample(np.ones((2, 2), np.int8), far, fine) == -1).all()
+
+
+def test_a_slam_grid_is_told_apart_from_a_label_grid():
+    from msg_adapters.occupancy_input import looks_like_occupancy
+    assert looks_like_occupancy(np.array([-1, 0, 100]))
+    assert not looks_like_occupancy(np.array([-1, 0, 1, 2]))
+    assert not looks_like_occupancy(np.array([-1, 0, 50, 100]))

@@ -29,7 +29,8 @@ from std_msgs.msg import String
 
 import ros_env
 from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_model, ModelFileError, read_metadata
-from fastmap_ros.ros.completer_node import _Throttle, CompleterNode, WARN_THROTTLE_S
+from fastmap_ros.ros.completer_node import CompleterNode
+from fastmap_ros.ros.logs import Throttle, WARN_THROTTLE_S
 from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.runtime.inference import FastMap
 from fastmap_ros.completion.topics import layer_topics
@@ -239,14 +240,15 @@ def _percent(index, value):
 
 
 BAD_LAYER_SETS = {
-    'width': (_regrid(3, width=95), 'layer grid 3 geometry'),
-    'height': (_regrid(4, height=97), 'layer grid 4 geometry'),
-    'origin': (_regrid(6, origin=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)), 'layer grid 6 geometry'),
-    'resolution': (_regrid(5, resolution=0.1), 'layer grid 5 geometry'),
-    'frame': (_regrid(15, frame_id='odom'), 'layer grid 15 geometry'),
+    # the error names the layer's topic and the field
+    'width': (_regrid(3, width=95), '{topics[3]}: info (geometry)'),
+    'height': (_regrid(4, height=97), '{topics[4]}: info (geometry)'),
+    'origin': (_regrid(6, origin=(0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)), '{topics[6]}: info (geometry)'),
+    'resolution': (_regrid(5, resolution=0.1), '{topics[5]}: info (geometry)'),
+    'frame': (_regrid(15, frame_id='odom'), '{topics[15]}: info (geometry)'),
     'stamps': (_restamp_each, 'layer grids with different stamps'),
-    'percent_101': (_percent(2, 101), 'percent values must be in -1..100'),
-    'data_short': (lambda grids: setattr(grids[7], 'data', grids[7].data[:9]), 'data holds 9 cells'),
+    'percent_101': (_percent(2, 101), '{topics[2]}: data: percent values must be in -1..100'),
+    'data_short': (lambda grids: setattr(grids[7], 'data', grids[7].data[:9]), '{topics[7]}: data holds 9 cells'),
 }
 
 
@@ -261,7 +263,7 @@ def test_bad_layer_grids_are_reported_and_survived(ros, scene, case):
     def send():
         for pub, grid in zip(pubs, grids):
             pub.publish(grid)
-    expect_warning(ros, ros.layers_node, send, problem)
+    expect_warning(ros, ros.layers_node, send, problem.format(topics=topics))
     good = layer_grids(scene)
     outs = expect_recovery(ros, ros.layers_node, ros.layers, dict(zip(topics, good)))
     seen = scene[1][1]
@@ -335,7 +337,7 @@ class FakeClock:
 
 def test_throttle_one_line_per_period_per_key():
     clock = FakeClock()
-    throttle = _Throttle(clock)
+    throttle = Throttle(clock)
     assert throttle.ready('a') == 0 and throttle.ready('b') == 0  # first of each key: at once
     clock.now += WARN_THROTTLE_S * 0.99
     assert throttle.ready('a') is None and throttle.ready('a') is None  # within the period: quiet
@@ -351,7 +353,7 @@ def test_bad_input_log_lines_are_throttled_per_kind(ros, scene, capfd, monkeypat
     """Each kind of problem is logged at once; its repeats within the throttle period are not
     (the diagnostics count every one). The node's throttle runs on a clock that stands still here,
     so every repeat falls inside the period however slowly the test runs."""
-    monkeypatch.setattr(ros.small, '_throttle', _Throttle(FakeClock()))
+    monkeypatch.setattr(ros.small, '_throttle', Throttle(FakeClock()))
     pub = ros.small_player.publisher('small/semantic_map', OccupancyGrid)
     capfd.readouterr()
     before = int(ros.small.diagnostics_values()['bad_inputs'])

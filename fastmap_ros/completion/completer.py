@@ -13,8 +13,8 @@ import numpy as np
 from scipy import ndimage
 
 from msg_adapters import (DataLengthError, fill_grid, GeometryError, grid_info, grid_values,
-                          labels_to_layers, LayerMismatchError, layers_to_labels, probs_to_percent,
-                          stack_layer_grids)
+                          labels_to_layers, LayerMismatchError, layers_to_labels, occupancy_to_labels,
+                          probs_to_percent, stack_layer_grids)
 from msg_adapters.labels import FLOOR_LAYER
 
 from fastmap_ros import settings
@@ -295,11 +295,26 @@ class MapCompleter:
         result.timings['total_ms'] = _ms(t0)
         return result
 
-    def complete_layer_msgs(self, msgs, goals=()) -> CompletionResult:
-        """msgs: one layer grid per layer, in layer order, sharing geometry and stamp."""
+    def complete_layer_msgs(self, msgs, goals=(), names=None) -> CompletionResult:
+        """msgs: one layer grid per layer, in layer order, sharing geometry and stamp; names: their
+        topics, for the errors."""
         t0 = time.perf_counter()
-        probs, observed, info = stack_layer_grids(list(msgs), self.num_layers, self.max_cells)
+        probs, observed, info = stack_layer_grids(list(msgs), self.num_layers, self.max_cells, names)
         result = self.complete_layer_probs(probs, observed, info, goals)
+        result.timings['adapters_ms'] += _ms(t0) - result.timings['total_ms']
+        result.timings['total_ms'] = _ms(t0)
+        return result
+
+    def complete_occupancy_msgs(self, grid_msg, layer_msgs: dict, goals=(), *, free_thresh: float = 0.25,
+                                occupied_thresh: float = 0.65, names: dict = None) -> CompletionResult:
+        """A robot stack's maps (msg_adapters.occupancy_input): an occupancy grid for the geometry
+        and {layer index: category grid} for any subset of the layers, each resampled into the
+        occupancy grid's cells; names: {'map' or layer index: topic} for the errors."""
+        t0 = time.perf_counter()
+        labels, info = occupancy_to_labels(grid_msg, layer_msgs, self.num_layers, free_thresh=free_thresh,
+                                           occupied_thresh=occupied_thresh, threshold=self.threshold,
+                                           max_cells=self.max_cells, names=names)
+        result = self.complete_labels(labels, info, goals)
         result.timings['adapters_ms'] += _ms(t0) - result.timings['total_ms']
         result.timings['total_ms'] = _ms(t0)
         return result

@@ -2,12 +2,16 @@
 
 Subscribes a label grid (nav_msgs/OccupancyGrid, default /fastmap/semantic_map) or, with
 input_format:=layers, one percent grid per layer (/fastmap/semantic_map/<layer>, synchronised by
-header stamp), and a goal string (/fastmap/goal). Publishes, latched, with the input's header and
+header stamp), or with input_format:=occupancy an occupancy grid (/map) and category grids for any
+subset of the layers (ros/map_inputs.py); a goal string (/fastmap/goal) and the robot's pose
+(ros/robot_pose.py). Publishes, latched, with the input's header and
 geometry: /fastmap/completed_map (labels), /fastmap/goal_likelihood (0..100), optionally
 /fastmap/completed_map/<layer>; plus /fastmap/layers (the label convention, JSON) and /diagnostics.
 Service /fastmap/complete (nav_msgs/srv/GetMap) completes the latest map with the current goal now.
 
-All numeric work is fastmap_ros.completion.completer.MapCompleter; this file is transport only. Inference runs
+All numeric work is fastmap_ros.completion.completer.MapCompleter; this file wires the transport:
+lifecycle, parameters, the worker thread, publishing the grids and diagnostics; the guidance outputs
+are ros/guidance.py's, the log lines ros/logs.py's. Inference runs
 in one worker thread: callbacks only hand maps over (latest wins; a replaced map counts as dropped).
 Spin the node with make_executor() (a SingleThreadedExecutor): rclpy's MultiThreadedExecutor delayed
 the delivery of 224 x 224 maps by 2 to 740 ms (median 50) on 2 cores, the single-threaded one by
@@ -19,7 +23,6 @@ would hide the map subscriptions, the timer and the wake-up itself, and the exec
 for good.
 """
 import dataclasses
-import array
 import json
 import logging
 import math
@@ -32,8 +35,7 @@ import traceback
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray, PoseStamped, PoseWithCovarianceStamped
-from nav_msgs.msg import OccupancyGrid, Odometry
+from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
@@ -43,44 +45,25 @@ from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackRet
 from rclpy.logging import get_logger
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from msg_adapters import fill_grid, GridInfo, labels_to_occupancy, MapFormatError
 
 from fastmap_ros import settings
-from fastmap_ros.completion.colors import labels_to_rgb, percent_to_rgb
 from fastmap_ros.completion.completer import MapCompleter
-from fastmap_ros.completion.goal_pose import (cell_to_world, plan_for_result, pose_is_news, ScoreWeights,
-                                              SETTING_FIELDS, world_to_cell)
+from fastmap_ros.completion.goal_pose import plan_for_result, SETTING_FIELDS
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
-from fastmap_ros.completion.layer_sets import LayerSets
 from fastmap_ros.completion.rate_monitor import RateMonitor
-from fastmap_ros.completion.topics import (COMPLETED_MAP, COMPLETED_OCCUPANCY, GOAL_STATUS, layer_topic_name,
-                                           layer_topics, layers_description)
+from fastmap_ros.completion.topics import COMPLETED_MAP, COMPLETED_OCCUPANCY, layer_topic_name, layers_description
+from fastmap_ros.ros.guidance import GuidancePublisher
+from fastmap_ros.ros.logs import ERROR_REPEAT_S, error_key, PACKAGE_LOGGER, RosLogHandler, suppressed, Throttle
+from fastmap_ros.ros.map_inputs import DURABILITIES, MapInputs
+from fastmap_ros.ros.robot_pose import RobotPoseSource
 
-DURABILITIES = {'volatile': DurabilityPolicy.VOLATILE,
-                'transient_local': DurabilityPolicy.TRANSIENT_LOCAL}
-WARN_THROTTLE_S = 2.0  # one log line per kind of bad input (or repeated error) in this time
-ERROR_REPEAT_S = 10.0  # a repeated worker error (traceback logged once) is logged again after this
-MAX_KNOWN_ERRORS = 64  # worker errors whose traceback has been logged, remembered
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
-MAX_VISITED = 5000  # robot positions remembered per goal while looking for it (the oldest dropped)
 LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
                DiagnosticStatus.ERROR: 'ERROR'}
 
-# robot_pose_type -> (message class, the pose in it)
-POSE_TYPES = {'PoseStamped': (PoseStamped, lambda m: m.pose),
-              'PoseWithCovarianceStamped': (PoseWithCovarianceStamped, lambda m: m.pose.pose),
-              'Odometry': (Odometry, lambda m: m.pose.pose)}
-POSE_TYPE_NAMES = {f'{cls.__module__.split(".")[0]}/msg/{name}': name for name, (cls, _) in POSE_TYPES.items()}
-# best effort takes reliable and best-effort publishers alike (odometry is often best effort) ...
-POSE_QOS = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.VOLATILE)
-# ... but a latched publisher (AMCL's amcl_pose: reliable, transient local, published on change) gives
-# its last pose to a late subscriber only when that one asks for transient local too
-LATCHED_POSE_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
-                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 GOAL_STATES = ('seen', 'exploring', 'none')
 
 OUTPUT_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
@@ -106,90 +89,6 @@ def describe(setting: settings.Setting) -> ParameterDescriptor:
     is_float = isinstance(setting.default, float)
     return _describe(text, int_range=None if is_float else bounds, float_range=bounds if is_float else None,
                      read_only=not setting.runtime)
-
-
-@dataclasses.dataclass
-class _Job:
-    kind: str  # 'labels': payload is one OccupancyGrid; 'layers': a list, one per layer
-    payload: object
-    stamp: tuple
-    received: float  # time.monotonic() of arrival (or of the re-completion request)
-    fresh: bool = True  # a newly received map (replacing it before completion drops a map)
-
-
-class _Throttle:
-    """Log lines per key (a kind of problem): the first one at once, then at most one per period;
-    thread-safe. Keys are remembered in insertion order, at most MAX_KNOWN_ERRORS of them."""
-
-    def __init__(self, clock=time.monotonic):
-        self._clock = clock  # seconds, monotonic (tests give a clock of their own)
-        self._lock = threading.Lock()
-        self._last = {}  # key -> [monotonic time of the last line, occurrences not logged since]
-        self._tracebacks = {}  # keys whose traceback was logged (an ordered set)
-
-    def ready(self, key, period=WARN_THROTTLE_S):
-        """-> None: stay quiet; else the number of occurrences not logged since the last line."""
-        now = self._clock()
-        with self._lock:
-            entry = self._last.get(key)
-            if entry is not None and now - entry[0] < period:
-                entry[1] += 1
-                return None
-            self._last.pop(key, None)
-            self._last[key] = [now, 0]
-            while len(self._last) > MAX_KNOWN_ERRORS:
-                del self._last[next(iter(self._last))]
-            return entry[1] if entry is not None else 0
-
-    def first(self, key) -> bool:
-        """True the first time a key is seen (its traceback is to be logged)."""
-        with self._lock:
-            if key in self._tracebacks:
-                return False
-            self._tracebacks[key] = None
-            while len(self._tracebacks) > MAX_KNOWN_ERRORS:
-                del self._tracebacks[next(iter(self._tracebacks))]
-            return True
-
-
-def _suppressed(count) -> str:
-    return f' ({count} more since the last such line)' if count else ''
-
-
-def _error_key(e: BaseException) -> tuple:
-    """What makes two worker errors 'the same': exception type and where it was raised."""
-    frames = traceback.extract_tb(e.__traceback__)
-    where = (frames[-1].filename, frames[-1].lineno) if frames else ('', 0)
-    return (type(e).__name__,) + where
-
-
-class RosLogHandler(logging.Handler):
-    """Python logging records (the package's loggers: backends, ONNX Runtime preparation) to a node's
-    logger, so they reach /rosout and rqt_console as well as the console."""
-
-    def __init__(self, node_logger):
-        super().__init__()
-        self.node_logger = node_logger
-
-    def emit(self, record):
-        # one call line per severity: rclpy's logger refuses another severity from the same line
-        try:
-            text, level, log = self.format(record), record.levelno, self.node_logger
-            if level >= logging.CRITICAL:
-                log.fatal(text)
-            elif level >= logging.ERROR:
-                log.error(text)
-            elif level >= logging.WARNING:
-                log.warning(text)
-            elif level >= logging.INFO:
-                log.info(text)
-            else:
-                log.debug(text)
-        except Exception:  # e.g. the context is shut down: /rosout is gone, say it on stderr
-            self.handleError(record)
-
-
-PACKAGE_LOGGER = 'fastmap_ros'  # the Python logger the package's modules log to
 
 
 def make_executor(context=None) -> SingleThreadedExecutor:
@@ -312,15 +211,6 @@ class CompleterNode(LifecycleNode):
         (self._entities if into is None else into).append((destroy, entity))
         return entity
 
-    @staticmethod
-    def _drop(entity, into):
-        """Destroy an entity kept (_keep) in `into` now, and forget it there."""
-        for k, (destroy, kept) in enumerate(into):
-            if kept is entity:
-                del into[k]
-                destroy(kept)
-                return
-
     def _configure(self):
         p = {spec.name: spec.check(self.get_parameter(spec.name).value) for spec in settings.SETTINGS}
         model = self._model_arg
@@ -342,26 +232,13 @@ class CompleterNode(LifecycleNode):
 
     def _activate(self):
         p = self._p
-        input_qos = QoSProfile(depth=5, history=HistoryPolicy.KEEP_LAST,
-                               reliability=ReliabilityPolicy.RELIABLE,
-                               durability=DURABILITIES[p['input_durability']])
-        unsubscribe = self.destroy_subscription
-        if self.input_format == 'labels':
-            self._keep(unsubscribe, self.create_subscription(
-                OccupancyGrid, p['input_topic'], self._on_labels, input_qos), self._inputs)
-        else:
-            for index, topic in enumerate(self._input_topics):
-                self._keep(unsubscribe, self.create_subscription(
-                    OccupancyGrid, topic, lambda msg, i=index: self._on_layer(i, msg), input_qos), self._inputs)
+        self._map_inputs.start()
         goal_qos = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DURABILITIES[p['goal_durability']])
-        self._keep(unsubscribe, self.create_subscription(String, p['goal_topic'], self._on_goal, goal_qos),
-                   self._inputs)
-        # subscribed as the publishers offer the pose: type (auto) and QoS (a latched one: LATCHED_POSE_QOS)
-        self._robot_sub = None
-        self._probe_robot_pose(p['robot_pose_type'])
-        self._robot_probe = self._keep(self.destroy_timer, self.create_timer(
-            1.0, lambda: self._probe_robot_pose(p['robot_pose_type'])), self._inputs)
+        self._keep(self.destroy_subscription, self.create_subscription(String, p['goal_topic'], self._on_goal,
+                                                                       goal_qos), self._inputs)
+        # subscribed as the publishers offer the pose: type (auto) and QoS (latched: LATCHED_POSE_QOS)
+        self._robot.start()
         self._active = True
 
     def _deactivate(self):
@@ -369,6 +246,8 @@ class CompleterNode(LifecycleNode):
         for destroy, entity in reversed(self._inputs):
             destroy(entity)
         self._inputs = []
+        self._map_inputs.stop()
+        self._robot.stop()
         with self._lock:
             self._pending = None  # a map that waits is not completed
             self._level, self._message = DiagnosticStatus.OK, 'inactive'
@@ -436,15 +315,13 @@ class CompleterNode(LifecycleNode):
         self._rejected = None  # (stamp, reason) of a map rejected after the last valid one
         self._waiters = []
         self._stop = False
-        self._layer_sets = LayerSets(len(self.layer_names), p['max_partial_sets'])
         self._stats = {'maps_completed': 0, 'maps_dropped': 0, 'layer_sets_incomplete': 0,
                        'bad_inputs': 0, 'errors': 0}
         self._level, self._message = DiagnosticStatus.OK, 'waiting for a map'
         self._timings = {}
         self._latency_ms = float('nan')
-        self._throttle = _Throttle()
+        self._throttle = Throttle()
         self._rate = RateMonitor()
-        self._goal_state = 'none'
 
         def pub(*args):
             return self._keep(self.destroy_publisher, self.create_publisher(*args))
@@ -469,29 +346,11 @@ class CompleterNode(LifecycleNode):
                     OccupancyGrid, self._out(topic), OUTPUT_QOS)
         self._layers_pub = pub(String, self._out('layers'), OUTPUT_QOS)
         self._diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
-        self._guidance = {}  # goal_pose, frontiers, the images: topic -> publisher
-        if p['publish_goal_pose']:
-            self._guidance['goal_pose'] = pub(PoseStamped, self._out('goal_pose'), OUTPUT_QOS)
-            self._guidance['frontiers'] = pub(PoseArray, self._out('frontiers'), OUTPUT_QOS)
-            self._guidance[GOAL_STATUS] = pub(String, self._out(GOAL_STATUS), OUTPUT_QOS)
-        if p['publish_images']:
-            for name in (COMPLETED_MAP, 'goal_likelihood'):
-                self._guidance[f'{name}/image'] = pub(Image, self._out(f'{name}/image'), OUTPUT_QOS)
-        self._weights = ScoreWeights().with_settings(p)
-        # (frame_id, x, y, stamp in ns, from a latched on-change source) of the latest robot pose
-        self._robot = None
-        self._robot_timeout_s = p['robot_pose_timeout_s']
-        self._pose_min_change_m = p['goal_pose_min_change_m']
-        self._sent_goal = None  # (goals, state, x, y) of the last goal_pose published
-        # while looking for the goals: (goals, where the robot stood at each completion, the exploring
-        # poses it reached), each [(x, y), ...]; goal_pose drops the candidates near them
-        self._visited = ((), [], [])
-        self._robot_topic = self.resolve_topic_name(p['robot_pose_topic'])
-        self._robot_type = None  # the robot_pose_type subscribed (auto: once a publisher shows its type)
-        self._robot_latched = False  # subscribed with LATCHED_POSE_QOS
-        self._robot_sub = None
-        self._input_topics = ([p['input_topic']] if self.input_format == 'labels'
-                              else layer_topics(p['input_topic'], self.layer_names))
+        self._robot = RobotPoseSource(self, p['robot_pose_topic'], p['robot_pose_type'],
+                                      p['robot_pose_timeout_s'], self._warn, self._throttle)
+        self._guidance = GuidancePublisher(lambda cls, name: pub(cls, self._out(name), OUTPUT_QOS), p,
+                                           self.layer_names, self._robot.cell)
+        self._map_inputs = MapInputs(self, p, self.layer_names, self._submit, self._warn, self._count_incomplete)
         self._goal_topic = p['goal_topic']
         # a group of their own (see the module's docstring): calls wait for the worker while maps,
         # goals and the timer go on in the default group; several calls may wait at once
@@ -506,20 +365,17 @@ class CompleterNode(LifecycleNode):
 
         self._layers_pub.publish(String(data=json.dumps(layers_description(self.layer_names))))
         full = self.output_topic  # the log names topics as resolved in the node's namespace
-        input_topic = self.resolve_topic_name(p['input_topic'])
-        inputs_text = (input_topic if self.input_format == 'labels'
-                       else f'{input_topic}/<layer> ({len(self._input_topics)} layer grids)')
         # relative to the output prefix, which the line names once
         outputs = ', '.join([COMPLETED_MAP, 'goal_likelihood', COMPLETED_OCCUPANCY]
                             + ([COMPLETED_MAP + '/<layer>'] if self.completer.publish_layers else [])
-                            + list(self._guidance) + ['layers'])
+                            + list(self._guidance.publishers) + ['layers'])
         preparing = (f' (preparing {model.preparing} in the background)'
                      if model.preparing else '')
         # a few short lines; the model line last: once it is out, the node serves (tests wait for it)
         log = self.get_logger()
-        log.info(f'inputs: {self.input_format} on {inputs_text} ({p["input_durability"]}); goal on '
+        log.info(f'inputs: {self._map_inputs.describe()}; goal on '
                  f'{self.resolve_topic_name(self._goal_topic)} ({p["goal_durability"]}; now '
-                 f'{format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot_topic} '
+                 f'{format_goal(self._goals, self.layer_names) or "none"}); robot pose on {self._robot.topic} '
                  f'({p["robot_pose_type"]})')
         log.info(f'outputs under {full("complete").rsplit("/", 1)[0]}: {outputs}; /diagnostics; '
                  f'service {full("complete")}')
@@ -597,11 +453,11 @@ class CompleterNode(LifecycleNode):
                 elif param.name == 'house_completion':
                     self.completer.house_completion = bool(param.value)
                 elif param.name in SETTING_FIELDS:
-                    self._weights = self._weights.with_settings({param.name: param.value})
+                    self._guidance.set_weights({param.name: param.value})
                 elif param.name == 'robot_pose_timeout_s':
-                    self._robot_timeout_s = param.value
+                    self._robot.timeout_s = param.value
                 elif param.name == 'goal_pose_min_change_m':
-                    self._pose_min_change_m = param.value
+                    self._guidance.min_change_m = param.value
                 elif param.name in ('occupancy_free_thresh', 'occupancy_occupied_thresh'):
                     with self._lock:
                         free, occupied = self._occupancy
@@ -622,36 +478,20 @@ class CompleterNode(LifecycleNode):
             self._level, self._message = DiagnosticStatus.WARN, status
         count = self._throttle.ready(key)
         if count is not None:
-            self.get_logger().warning(line + _suppressed(count))
+            self.get_logger().warning(line + suppressed(count))
         self.publish_diagnostics()
 
     def _submit(self, job):
         with self._lock:
             self._rate.arrived()
-            if self._pending is not None and self._pending.fresh:
+            if self._pending is not None and self._pending.fresh and not job.updates(self._pending):
                 self._stats['maps_dropped'] += 1
             self._pending = job
             self._lock.notify_all()
 
-    def _on_labels(self, msg):
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        self._submit(_Job('labels', msg, stamp, time.monotonic()))
-
-    def _on_layer(self, index, msg):
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        n = len(self.layer_names)
+    def _count_incomplete(self, n):
         with self._lock:
-            complete = self._layer_sets.add(index, msg)
-            dropped = self._layer_sets.dropped
-            self._stats['layer_sets_incomplete'] += len(dropped)
-        if complete:
-            self._submit(_Job('layers', complete, stamp, time.monotonic()))
-        elif dropped:  # a publisher that stamps the layer grids of one map alike never gets here
-            old, have = dropped[-1]
-            problem = (f'layer grids with different stamps: dropped an incomplete layer set '
-                       f'(stamp {old}, {have} of {n} layers); all {n} layer grids of one map '
-                       'must carry the same header stamp')
-            self._warn('layer_stamps', f'bad input: {problem}', problem)
+            self._stats['layer_sets_incomplete'] += n
 
     def _on_goal(self, msg):
         try:
@@ -667,14 +507,13 @@ class CompleterNode(LifecycleNode):
         with self._lock:
             changed = goals != self._goals
             self._goals = goals
-            if changed:  # where the robot stood and looked counts for one goal only
-                self._visited = ((), [], [])
             if changed and self._pending is None and self._last_job is not None:
                 # re-complete the latest map so the likelihood follows the goal at once
                 self._pending = dataclasses.replace(self._last_job, received=time.monotonic(),
                                                     fresh=False)
                 self._lock.notify_all()
         if changed:
+            self._guidance.forget()  # where the robot stood and looked counts for one goal only
             self.get_logger().info(f'goal: {format_goal(goals, self.layer_names) or "none"}')
         self.publish_diagnostics()
 
@@ -691,8 +530,8 @@ class CompleterNode(LifecycleNode):
                 self._lock.notify_all()
         if not have_map:
             problem = (f'{self.output_topic("complete")} called before any valid map arrived on '
-                       f'{", ".join(self._input_topics[:2])}'
-                       f'{", ..." if len(self._input_topics) > 2 else ""}; returned an empty grid')
+                       f'{", ".join(self._map_inputs.topics[:2])}'
+                       f'{", ..." if len(self._map_inputs.topics) > 2 else ""}; returned an empty grid')
             self._warn('service', problem, problem)
             return response
         msg = await waiter  # the worker answers every waiter, also when it stops
@@ -706,79 +545,6 @@ class CompleterNode(LifecycleNode):
                            f'rejected ({rejected[1]}); answered with the last valid map (stamp {stamp})')
                 self._warn('service_stale', problem, problem)
         return response
-
-    def _subscribe_robot_pose(self, type_name, latched: bool = False):
-        """latched: the publisher sends on change and keeps its last pose (transient local), so a
-        pose from it never goes stale while the robot stands; otherwise robot_pose_timeout_s applies.
-        Replaces the subscription there was."""
-        cls, pose_of = POSE_TYPES[type_name]
-        if self._robot_sub is not None:
-            self._drop(self._robot_sub, self._inputs)
-        self._robot_type, self._robot_latched = type_name, latched
-
-        def on_pose(msg):
-            position = pose_of(msg).position
-            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-            if stamp == 0:  # unstamped: its age counts from its arrival
-                stamp = self.get_clock().now().nanoseconds
-            with self._lock:
-                self._robot = (msg.header.frame_id, position.x, position.y, stamp, latched)
-
-        self._robot_sub = self._keep(self.destroy_subscription, self.create_subscription(
-            cls, self._robot_topic, on_pose, LATCHED_POSE_QOS if latched else POSE_QOS), self._inputs)
-
-    def _probe_robot_pose(self, wanted: str):
-        """Subscribe to the robot pose as its publishers offer it: with the type they carry (wanted
-        'auto', else the one set, at once, best effort) and latched (LATCHED_POSE_QOS) where every
-        publisher of that type offers reliable, transient local delivery (AMCL), else best effort,
-        volatile; again when that changes."""
-        infos = self.get_publishers_info_by_topic(self._robot_topic)
-        types = {info.topic_type for info in infos}
-        known = sorted(POSE_TYPE_NAMES[t] for t in types if t in POSE_TYPE_NAMES)
-        name = wanted if wanted != 'auto' else (known[0] if known else None)
-        if name is None:
-            if types:
-                count = self._throttle.ready('robot_pose_type', 30.0)
-                if count is not None:
-                    self.get_logger().warning(
-                        f'{self._robot_topic} carries {", ".join(sorted(types))}: not a robot pose type '
-                        f'({", ".join(POSE_TYPES)}); not subscribed')
-            return
-        offered = [i.qos_profile for i in infos if POSE_TYPE_NAMES.get(i.topic_type) == name]
-        latched = bool(offered) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL and
-                                        q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
-        if self._robot_sub is not None and (self._robot_type, self._robot_latched) == (name, latched):
-            return
-        self._subscribe_robot_pose(name, latched)
-        self.get_logger().info(f'robot pose: {name} on {self._robot_topic} '
-                               f'({"latched, on change: never stale" if latched else "best effort"})')
-
-    def _robot_cell(self, info, frame_id):
-        """-> ((x, y) of the robot in the map's frame or None, why not: '' / stale / off_map / frame)."""
-        with self._lock:
-            robot = self._robot
-        if robot is None:
-            return None, 'none'
-        frame, x, y, stamp, latched = robot
-        if self._robot_timeout_s > 0 and not latched:  # a latched source sends on change only
-            age = (self.get_clock().now().nanoseconds - stamp) / 1e9
-            if age > self._robot_timeout_s:
-                self._warn('robot_stale', 'robot pose too old',
-                           f'robot pose on {self._robot_topic} is {age:.1f} s old (robot_pose_timeout_s '
-                           f'{self._robot_timeout_s:g}): ranking without it')
-                return None, 'stale'
-        if frame and frame_id and frame != frame_id:
-            self._warn('robot_frame', 'robot pose frame differs from the map frame',
-                       f'robot pose in frame {frame!r}, the map is in {frame_id!r}: '
-                       'ranking without it (no tf lookup)')
-            return None, 'frame'
-        row, col = world_to_cell(info, x, y)
-        if not (-0.5 <= row < info.height - 0.5 and -0.5 <= col < info.width - 0.5):
-            self._warn('robot_off_map', 'robot pose off the map',
-                       f'robot pose ({x:.2f}, {y:.2f}) lies off the map ({info.width} x {info.height} '
-                       f'cells of {info.resolution:g} m): ranking without it')
-            return None, 'off_map'
-        return (x, y), 'used'
 
     # --- worker --------------------------------------------------------------------------------------
     def _work(self):
@@ -811,13 +577,10 @@ class CompleterNode(LifecycleNode):
         """Complete one job and publish its outputs; -> output messages, or None on failure."""
         t0 = time.monotonic()
         try:
-            if job.kind == 'labels':
-                result = self.completer.complete_label_msg(job.payload, goals)
-            else:
-                result = self.completer.complete_layer_msgs(job.payload, goals)
-            msgs = result.messages(OccupancyGrid, self.layer_names)
             with self._lock:
                 free, occupied = self._occupancy
+            result = self._map_inputs.complete(self.completer, job, goals, free, occupied)
+            msgs = result.messages(OccupancyGrid, self.layer_names)
             msgs[COMPLETED_OCCUPANCY] = fill_grid(OccupancyGrid(), result.info, labels_to_occupancy(
                 result.labels, result.observed, result.floor_percent, free, occupied))
             if not self._active:  # deactivated meanwhile: an inactive node publishes nothing
@@ -844,7 +607,7 @@ class CompleterNode(LifecycleNode):
             self._timings = result.timings
             self._level, self._message = DiagnosticStatus.OK, 'ok'
         try:  # after _last_job is set: a goal that changes meanwhile re-completes this map
-            self._publish_guidance(result, msgs[COMPLETED_MAP].header)
+            self._guidance.publish(result, msgs[COMPLETED_MAP].header)
         except Exception as e:  # the grids are out; report it and go on
             if not self._stop and self.context.ok():
                 self._report_error(job, e)
@@ -853,91 +616,6 @@ class CompleterNode(LifecycleNode):
         self.publish_diagnostics()
         return msgs
 
-    def _publish_guidance(self, result, header):
-        """The goal pose, the ranked frontiers and the images of one completion (what is switched on);
-        their cost goes into the result's timings (goal_pose_ms, images_ms)."""
-        t0 = time.perf_counter()
-        if 'goal_pose' in self._guidance:
-            self._publish_goal(result, header)
-            result.timings['goal_pose_ms'] = (time.perf_counter() - t0) * 1e3
-        t0 = time.perf_counter()
-        for name, grid, colour in ((COMPLETED_MAP, result.labels, labels_to_rgb),
-                                   ('goal_likelihood', result.goal_percent, percent_to_rgb)):
-            if f'{name}/image' in self._guidance:
-                rgb = colour(grid[::-1])  # image row 0 is the top: the map's far edge (north up)
-                self._guidance[f'{name}/image'].publish(Image(
-                    header=header, height=rgb.shape[0], width=rgb.shape[1], encoding='rgb8',
-                    step=3 * rgb.shape[1], data=array.array('B', rgb.tobytes())))
-        if 'completed_map/image' in self._guidance or 'goal_likelihood/image' in self._guidance:
-            result.timings['images_ms'] = (time.perf_counter() - t0) * 1e3
-
-    def _publish_goal(self, result, header):
-        """frontiers with each completion that has a goal; goal_pose when goal_pose.pose_is_news says
-        so (moved more than goal_pose_min_change_m, the goal or the state changed, or the robot has
-        reached the pose sent last); goal_status (JSON) with each completion."""
-        with self._lock:
-            weights, min_change = self._weights, self._pose_min_change_m
-        status = {'state': 'none', 'goal': format_goal(result.goals, self.layer_names)}
-        if result.goals:
-            robot, use = self._robot_cell(result.info, header.frame_id)
-            sent = self._sent_goal
-            # commitment to the frontier pose sent last (goal_commit_m), for the same goals
-            previous = sent[2:] if sent is not None and sent[0] == result.goals and sent[1] == 'exploring' else None
-            visited, spent = self._remember_pose(result.goals, robot, previous, min_change)
-            plan = plan_for_result(result, robot, weights, previous, visited, spent)
-            poses = PoseArray(header=header, poses=[self._pose(result.info, c) for c in plan.candidates])
-            self._guidance['frontiers'].publish(poses)
-            status['robot_pose'] = use
-            if plan.pose is not None:
-                pose = self._pose(result.info, plan.pose)
-                x, y = pose.position.x, pose.position.y
-                state = 'seen' if plan.goal_seen else 'exploring'
-                # strict JSON: a score or distance that is not finite (no robot pose) is null
-                status.update(state=state, x=round(x, 3), y=round(y, 3),
-                              score=round(plan.pose.score, 3) if math.isfinite(plan.pose.score) else None,
-                              gain=round(plan.pose.gain, 3),
-                              distance_m=round(plan.pose.distance_m, 3) if math.isfinite(plan.pose.distance_m)
-                              else None)
-                send = pose_is_news(self._sent_goal, result.goals, state, (x, y), robot, min_change)
-                if send:
-                    self._guidance['goal_pose'].publish(PoseStamped(header=header, pose=pose))
-                    self._sent_goal = (result.goals, state, x, y)
-                status['goal_pose_sent'] = send
-        if status['state'] == 'none':
-            self._sent_goal = None  # whatever comes next is sent
-            if result.goals:
-                status['reason'] = plan.reason
-        status['stamp'] = [header.stamp.sec, header.stamp.nanosec]
-        self._guidance[GOAL_STATUS].publish(String(data=json.dumps(status, allow_nan=False)))
-        with self._lock:
-            self._goal_state = status['state']
-
-    def _remember_pose(self, goals, robot_xy, previous_xy, arrived_m) -> tuple:
-        """(where the robot stood, the exploring poses it reached) so far while looking for goals:
-        robot_xy (None: unknown) added when it is more than 5 cm from the last, previous_xy (the
-        exploring pose sent last, or None) when the robot stands within arrived_m of it. A goal change
-        starts anew."""
-        if self._visited[0] != tuple(goals):
-            self._visited = (tuple(goals), [], [])
-        _, visited, spent = self._visited
-        if robot_xy is not None:
-            if not visited or math.dist(visited[-1], robot_xy) > 0.05:
-                visited.append(tuple(robot_xy))
-                del visited[:-MAX_VISITED]
-            if previous_xy is not None and math.dist(previous_xy, robot_xy) <= arrived_m and \
-                    tuple(previous_xy) not in spent:
-                spent.append(tuple(previous_xy))
-                del spent[:-MAX_VISITED]
-        return visited, spent
-
-    @staticmethod
-    def _pose(info, candidate) -> Pose:
-        x, y, yaw = cell_to_world(info, candidate.row, candidate.col, candidate.yaw)
-        pose = Pose()
-        pose.position.x, pose.position.y = x, y
-        pose.orientation.z, pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
-        return pose
-
     def _report_error(self, job, e):
         """Diagnostics ERROR; the traceback logged the first time this error occurs, repeats of
         it as one short line at most every ERROR_REPEAT_S."""
@@ -945,7 +623,7 @@ class CompleterNode(LifecycleNode):
         with self._lock:
             self._stats['errors'] += 1
             self._level, self._message = DiagnosticStatus.ERROR, f'completion failed: {what}'
-        key = _error_key(e)
+        key = error_key(e)
         if self._throttle.first(key):
             self._throttle.ready(key, ERROR_REPEAT_S)
             self.get_logger().error(f'completion failed (stamp {job.stamp}):\n'
@@ -954,7 +632,7 @@ class CompleterNode(LifecycleNode):
             count = self._throttle.ready(key, ERROR_REPEAT_S)
             if count is not None:
                 self.get_logger().error(f'completion failed again (stamp {job.stamp}): {what} '
-                                        f'(traceback logged before){_suppressed(count)}')
+                                        f'(traceback logged before){suppressed(count)}')
         self.publish_diagnostics()
 
     # --- diagnostics --------------------------------------------------------------------------------
@@ -973,10 +651,9 @@ class CompleterNode(LifecycleNode):
                       'input_rate_hz': _hz(self._rate.input_hz),
                       'max_rate_hz': _hz(self._rate.capacity_hz),
                       'goal': format_goal(self._goals, self.layer_names),
-                      'goal_state': self._goal_state,
-                      'robot_pose_type': self._robot_type or 'none yet',
-                      'robot_pose': (f'{self._robot[1]:.2f}, {self._robot[2]:.2f} in {self._robot[0]!r}'
-                                     if self._robot else 'none'),
+                      'goal_state': self._guidance.state,
+                      'robot_pose_type': self._robot.type_name or 'none yet',
+                      'robot_pose': self._robot.describe(),
                       'input_format': self.input_format,
                       'lifecycle': 'active' if self._active else 'inactive'}
         return values
@@ -985,10 +662,9 @@ class CompleterNode(LifecycleNode):
         if not self.context.ok():
             return
         values = self.diagnostics_values()
-        with self._lock:
-            robot = self._robot
-        if robot is not None:
-            values['robot_pose_age_s'] = f'{(self.get_clock().now().nanoseconds - robot[3]) / 1e9:.1f}'
+        age = self._robot.age_s()
+        if age is not None:
+            values['robot_pose_age_s'] = f'{age:.1f}'
         with self._lock:
             level, message = self._level, self._message
             behind, line = self._rate.behind, self._rate.describe()
@@ -996,7 +672,7 @@ class CompleterNode(LifecycleNode):
             level, message = DiagnosticStatus.WARN, line
             count = self._throttle.ready('behind')
             if count is not None:
-                self.get_logger().warning(line + _suppressed(count))
+                self.get_logger().warning(line + suppressed(count))
         status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_fully_qualified_name()}',
                                   message=message, hardware_id='fastmap_ros',
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
