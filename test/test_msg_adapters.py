@@ -394,8 +394,8 @@ def test_resample_takes_the_cell_under_each_centre_with_origins_and_yaw():
     coarse = GridInfo(3, 2, 0.1, (-0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map')
     values = np.array([[1, 2, 3], [4, 5, 6]], np.int8)
     fine = GridInfo(4, 4, 0.05, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0), 'map')
-    np.testing.assert_array_equal(resample(values, coarse, fine), [[2, 2, 3, 3], [2, 2, 3, 3],
-                                                                     [5, 5, 6, 6], [5, 5, 6, 6]])
+    np.testing.assert_array_equal(resample(values, coarse, fine),
+                                  [[2, 2, 3, 3], [2, 2, 3, 3], [5, 5, 6, 6], [5, 5, 6, 6]])
     # a grid turned by 90 degrees, origin (0.2, 0): its columns run along +y, its rows along -x
     turned = GridInfo(2, 2, 0.1, (0.2, 0.0, 0.0, 0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)), 'map')
     np.testing.assert_array_equal(resample(np.array([[1, 2], [3, 4]], np.int8), turned, fine),
