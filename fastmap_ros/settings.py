@@ -130,6 +130,13 @@ SETTINGS = (
             'A robot pose whose header stamp is older than this (node clock, so use_sim_time applies) is '
             'not used (an unstamped one: older than this since it arrived); 0 = never stale.',
             lo=0.0, hi=3600.0, runtime=True, node_only=True),
+    Setting('robot_base_frame', 'base_link',
+            "Where tf2_ros can be imported (a ROS install): with no pose on robot_pose_topic, the robot's "
+            'position is this frame looked up in the map frame; a topic pose in another frame is '
+            'transformed with tf. Without tf2_ros: unused.', node_only=True),
+    Setting('transform_tolerance', 0.5,
+            'With tf: a robot_base_frame transform older than this (seconds, node clock) is not used.',
+            lo=0.0, hi=60.0, node_only=True),
     Setting('goal_pose_min_change_m', 0.5,
             'goal_pose is published again only when it moves more than this, the goal or the goal '
             'status (seen / exploring / none) changes, or the robot stands within this distance of the '

@@ -84,6 +84,13 @@
     # used (an unstamped one: older than this since it arrived); 0 = never stale. Range 0.0..3600.0.
     # Settable at runtime.
     robot_pose_timeout_s: 5.0
+    # Where tf2_ros can be imported (a ROS install): with no pose on robot_pose_topic, the robot's
+    # position is this frame looked up in the map frame; a topic pose in another frame is transformed
+    # with tf. Without tf2_ros: unused.
+    robot_base_frame: "base_link"
+    # With tf: a robot_base_frame transform older than this (seconds, node clock) is not used. Range
+    # 0.0..60.0.
+    transform_tolerance: 0.5
     # goal_pose is published again only when it moves more than this, the goal or the goal status
     # (seen / exploring / none) changes, or the robot stands within this distance of the pose sent
     # last (it has arrived), so a navigator is not pre-empted at the map rate. Range 0.0..100.0.

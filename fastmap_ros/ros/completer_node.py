@@ -347,7 +347,8 @@ class CompleterNode(LifecycleNode):
         self._layers_pub = pub(String, self._out('layers'), OUTPUT_QOS)
         self._diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
         self._robot = RobotPoseSource(self, p['robot_pose_topic'], p['robot_pose_type'],
-                                      p['robot_pose_timeout_s'], self._warn, self._throttle)
+                                      p['robot_pose_timeout_s'], self._warn, self._throttle,
+                                      p['robot_base_frame'], p['transform_tolerance'])
         self._guidance = GuidancePublisher(lambda cls, name: pub(cls, self._out(name), OUTPUT_QOS), p,
                                            self.layer_names, self._robot.cell)
         self._map_inputs = MapInputs(self, p, self.layer_names, self._submit, self._warn, self._count_incomplete)
