@@ -34,7 +34,7 @@ import traceback
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import OccupancyGrid
 from nav_msgs.srv import GetMap
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
@@ -55,16 +55,14 @@ from fastmap_ros.completion.goal_pose import plan_for_result, SETTING_FIELDS
 from fastmap_ros.completion.goals import format_goal, GoalError, parse_goal
 from fastmap_ros.completion.rate_monitor import RateMonitor
 from fastmap_ros.completion.topics import COMPLETED_MAP, COMPLETED_OCCUPANCY, layer_topic_name, layers_description
+from fastmap_ros.ros.diagnostics import DiagnosticsPublisher
 from fastmap_ros.ros.guidance import GuidancePublisher
 from fastmap_ros.ros.logs import ERROR_REPEAT_S, error_key, PACKAGE_LOGGER, RosLogHandler, suppressed, Throttle
 from fastmap_ros.ros.map_inputs import DURABILITIES, MapInputs
 from fastmap_ros.ros.robot_pose import RobotPoseSource
 
 STOP_WAIT_S = 1.0  # on stop, how long to wait for a running completion (its result is discarded)
-LEVEL_NAMES = {DiagnosticStatus.OK: 'OK', DiagnosticStatus.WARN: 'WARN',
-               DiagnosticStatus.ERROR: 'ERROR'}
 
-GOAL_STATES = ('seen', 'exploring', 'none')
 
 OUTPUT_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -345,7 +343,7 @@ class CompleterNode(LifecycleNode):
                 self._outputs[topic] = pub(
                     OccupancyGrid, self._out(topic), OUTPUT_QOS)
         self._layers_pub = pub(String, self._out('layers'), OUTPUT_QOS)
-        self._diag_pub = pub(DiagnosticArray, '/diagnostics', 10)
+        self._diagnostics = DiagnosticsPublisher(self, pub(DiagnosticArray, '/diagnostics', 10), self._throttle)
         self._robot = RobotPoseSource(self, p['robot_pose_topic'], p['robot_pose_type'],
                                       p['robot_pose_timeout_s'], self._warn, self._throttle,
                                       p['robot_base_frame'], p['transform_tolerance'])
@@ -669,20 +667,7 @@ class CompleterNode(LifecycleNode):
         with self._lock:
             level, message = self._level, self._message
             behind, line = self._rate.behind, self._rate.describe()
-        if behind and level == DiagnosticStatus.OK:  # the input's own problems come first
-            level, message = DiagnosticStatus.WARN, line
-            count = self._throttle.ready('behind')
-            if count is not None:
-                self.get_logger().warning(line + suppressed(count))
-        status = DiagnosticStatus(level=level, name=f'fastmap_ros: {self.get_fully_qualified_name()}',
-                                  message=message, hardware_id='fastmap_ros',
-                                  values=[KeyValue(key=k, value=v) for k, v in values.items()])
-        array = DiagnosticArray(status=[status])
-        array.header.stamp = self.get_clock().now().to_msg()
-        try:
-            self._diag_pub.publish(array)
-        except Exception:  # publisher gone during shutdown
-            pass
+        self._diagnostics.publish(level, message, values, behind, line)
 
     def destroy_node(self):
         logging.getLogger(PACKAGE_LOGGER).removeHandler(self._log_handler)
