@@ -381,3 +381,21 @@ def test_a_frontier_the_robot_reached_is_spent_and_the_next_one_is_sent():
     stood = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=robot, visited=[near_pose])
     assert all(math.hypot(c.row - near_pose[0], c.col - near_pose[1]) * RES > VISITED_RADIUS_M
                for c in stood.candidates)
+
+
+def test_a_seen_goal_reached_without_success_is_dropped_with_the_cells_joined_to_it():
+    """refuted: the goal cells joined to those within 1 m of a seen pose the robot reached no longer
+    count, however far the false object stretches (a smear); a separate one farther away still does."""
+    labels = np.full((10, 60), FLOOR, np.int8)
+    labels[4:6, 10:25] = 1 + CHAIR  # a 1.5 m "chair": a smeared false positive
+    labels[4:6, 50:52] = 1 + CHAIR  # a chair 4 m farther
+    observed = np.ones(labels.shape, bool)
+    observed[:, 58:] = False
+    first = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=(5, 5))
+    assert first.goal_seen and first.pose.col < 25
+    pose = (first.pose.row, first.pose.col)
+    after = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=pose, refuted=[pose])
+    assert after.goal_seen and after.pose.col >= 45, after.pose
+    labels[4:6, 50:52] = FLOOR  # without the other chair: exploring, not the refuted one again
+    alone = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=pose, refuted=[pose])
+    assert not alone.goal_seen and alone.pose is not None and alone.pose.col >= 55

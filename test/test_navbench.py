@@ -96,3 +96,40 @@ def test_score_options_default_to_the_settings():
     assert navbench.goal_weights(ap.parse_args(['--goal-gain-stat', 'max'])).gain_stat == 'max'
     with pytest.raises(SystemExit):
         navbench.main(['--goal-gain-stat', 'median'])
+
+
+class FalseChair:
+    """Perception that sees a chair on the floor 2 m right of the start, where there is none."""
+
+    def __init__(self, world):
+        self.world = world
+
+    def noisy_labels_first_seen(self, first_seen):
+        labels = np.where(first_seen >= 0, self.world.labels, -1).astype(np.int8)
+        fake = np.zeros(labels.shape, bool)
+        fake[28:32, 140:144] = True
+        labels[fake & (labels == 1)] = 1 + CHAIR
+        return labels
+
+
+@pytest.mark.parametrize('policy', ['fbe', 'fastmap'])
+def test_a_false_positive_goal_is_dropped_and_the_search_goes_on(policy, monkeypatch):
+    """Every policy drives to a seen chair; at the false one it finds nothing (no success), drops it
+    and explores on to the true chair at the far end. The control without the memory of refuted
+    poses stops at the false chair (nowhere new to go) and fails."""
+    world = navbench.World('dead_end', dead_end_corridor())
+    start = (30, 100)
+    episodes = [navbench.Episode(0, CHAIR, start, float(world.success_field(CHAIR)[start]))]
+    monkeypatch.setattr(navbench, 'perceived', lambda w, noise, seed: FalseChair(w))
+    completer = MapCompleter(threads=1, backend='torch', use_context=False) if policy == 'fastmap' else None
+    (agent,) = navbench.run_policy(policy, [world], episodes, completer, noise='medium')
+    assert agent.success and agent.refuted, (agent.success, agent.refuted, agent.travelled)
+    assert all(abs(c - 142) * navbench.RES < 1.0 for _, c in agent.refuted)
+    real_remember = navbench.remember
+
+    def forgetful(a):
+        real_remember(a)
+        a.refuted.clear()
+    monkeypatch.setattr(navbench, 'remember', forgetful)
+    (control,) = navbench.run_policy(policy, [world], episodes, completer, noise='medium')
+    assert not control.success

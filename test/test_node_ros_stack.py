@@ -19,6 +19,7 @@ from std_msgs.msg import String
 
 import ros_env
 from fastmap_ros.completion.goal_pose import SPENT_RADIUS_M
+from fastmap_ros.model.layers import LAYER_NAMES
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_info, grid_values, labels_to_occupancy
 from node_process import (Client, fresh_domain, Inbox, NS, Process, result_of, stamp_of, STARTUP,
@@ -335,6 +336,33 @@ def test_the_goal_pose_keeps_the_robot_on_its_way(tmp_path):
         turned = goals.status_for((73, 0))
         assert turned['x'] < 2.5 and turned['goal_pose_sent'], turned
         assert client.set_parameters('completer', goal_commit_m=-1.0)[0].successful is False
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_a_seen_goal_that_is_not_there_is_dropped_and_exploration_goes_on(tmp_path):
+    """A segmenter's false positive: a 'bed' seen in the corridor. The node sends the robot to it
+    (seen); the robot reaches that pose and still looks (no bed there), so the node drops that bed
+    and sends it exploring; the maps keep showing the false bed and it is never sent back to it."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', 'robot_pose_timeout_s:=0.0')
+    client = Client(proc.domain, diagnostics=True)
+    goals = Goals(client)
+    labels = corridor()
+    labels[8:12, 100:104] = 1 + LAYER_NAMES.index('bed')  # 0.2 m of "bed" at x 5.0-5.2 m
+    try:
+        goals.send_robot(3.0, 0.5)
+        client.publish_map(label_grid(labels, (81, 0)))
+        seen = goals.status_for((81, 0))
+        assert seen['state'] == 'seen' and seen['goal_pose_sent'], seen
+        goals.send_robot(seen['x'], seen['y'])  # it arrives: no bed to be found
+        states = []
+        for k in range(3):
+            client.publish_map(label_grid(labels, (82 + k, 0)))
+            states.append(goals.status_for((82 + k, 0)))
+        assert [s['state'] for s in states] == ['exploring'] * 3, states
+        assert all(abs(s['x'] - 5.1) > 1.0 for s in states), states  # towards an end of the corridor
     finally:
         client.close()
         code = proc.stop()

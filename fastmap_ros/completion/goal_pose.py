@@ -30,6 +30,10 @@ towards +row) facing the expected goal.
   stood on (visited, which the node and navbench give with the robot's own cell), so the robot is
   never sent to where it stands. With every candidate dropped the plan is empty and says why
   (GoalPlan.reason). Without that memory (nearest-frontier exploration) every frontier counts.
+- A seen goal that is not there is dropped. A robot that reached a `seen` pose and still looks (its
+  navigator would have ended the search at a true goal) found a false positive of its perception:
+  the goal cells connected to those within REFUTED_RADIUS_M of such a pose (refuted) are not the
+  goal any more, and exploration goes on. Every policy gets this memory, nearest frontier included.
 
 The node (fastmap_ros.ros) and `python -m fastmap_ros navbench` both plan through plan_goal().
 """
@@ -51,6 +55,9 @@ COMMIT_RADIUS_M = 3.0  # a candidate this near the previous pose continues the r
 # (chosen on val: 0.5 m lost a Gibson val episode out of 30, docs/EVALUATION.md)
 SPENT_RADIUS_M = 0.25
 VISITED_RADIUS_M = 0.25  # ... and this near a cell the robot stood on: it stands there already
+# goal cells this near a seen-goal pose the robot reached without finding the goal (and the goal cells
+# connected to them) are a false positive: the success distance of Habitat's ObjectNav
+REFUTED_RADIUS_M = 1.0
 NOTHING_TO_REVEAL = 'nothing left to reveal'
 NO_FRONTIER = 'no reachable frontier'
 
@@ -180,8 +187,18 @@ def near_cells(shape, cells, radius_m: float, resolution: float) -> np.ndarray:
     return ndimage.binary_dilation(out, disk)
 
 
+def refuted_goal_cells(goal_cells, refuted, resolution: float) -> np.ndarray:
+    """bool (H, W): the goal cells 8-connected to one within REFUTED_RADIUS_M of a refuted pose."""
+    near = near_cells(goal_cells.shape, refuted, REFUTED_RADIUS_M, resolution) & goal_cells
+    if not near.any():
+        return near
+    parts, _ = ndimage.label(goal_cells, np.ones((3, 3), bool))
+    return np.isin(parts, np.unique(parts[near])) & goal_cells
+
+
 def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None,
-              weights: ScoreWeights = ScoreWeights(), previous=None, visited=(), spent=()) -> GoalPlan:
+              weights: ScoreWeights = ScoreWeights(), previous=None, visited=(), spent=(),
+              refuted=()) -> GoalPlan:
     """The goal pose and ranked frontier candidates (see the module's docstring).
 
     observed bool (H, W); labels int (H, W) in the label convention (completed, or partial with -1);
@@ -190,7 +207,7 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     previous: (row, col) of the frontier pose the robot was sent to last, or None; visited: (row,
     col) cells the robot has stood on while looking for these goals, its own cell among them (the
     node and navbench pass it so); spent: (row, col) of the exploring poses it was sent to and
-    reached."""
+    reached; refuted: (row, col) of the seen-goal poses it reached without finding the goal."""
     goals = tuple(int(g) for g in goals)
     if not goals:
         return GoalPlan()
@@ -210,6 +227,8 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     else:
         dist = np.full(free.shape, np.inf)
     goal_cells = observed & np.isin(labels, [1 + g for g in goals])
+    if refuted:
+        goal_cells &= ~refuted_goal_cells(goal_cells, refuted, resolution)
     if goal_cells.any():
         pose = _seen_goal_pose(goal_cells, observed, free, dist, resolution, weights)
         if pose is None:  # no free cell within approach_m of it by path: as near to it as the robot gets
@@ -399,16 +418,18 @@ def world_to_cell(info, x: float, y: float) -> tuple:
 
 
 def plan_for_result(result, robot_xy=None, weights: ScoreWeights = ScoreWeights(), previous_xy=None,
-                    visited_xy=(), spent_xy=()) -> GoalPlan:
+                    visited_xy=(), spent_xy=(), refuted_xy=()) -> GoalPlan:
     """plan_goal on a fastmap_ros.completion.completer.CompletionResult (its published grids);
     robot_xy: the robot's (x, y) in the map's frame, or None; previous_xy: the frontier pose sent
     last, (x, y) in that frame, or None; visited_xy: (x, y) where the robot has stood while looking
-    for these goals; spent_xy: (x, y) of the exploring poses it reached."""
+    for these goals; spent_xy: (x, y) of the exploring poses it reached; refuted_xy: (x, y) of the
+    seen-goal poses it reached without finding the goal."""
     robot = world_to_cell(result.info, *robot_xy) if robot_xy is not None else None
     previous = world_to_cell(result.info, *previous_xy) if previous_xy is not None else None
     visited = [world_to_cell(result.info, x, y) for x, y in visited_xy]
     spent = [world_to_cell(result.info, x, y) for x, y in spent_xy]
+    refuted = [world_to_cell(result.info, x, y) for x, y in refuted_xy]
     # the likelihood before rounding to percent: small probabilities still rank
     likelihood = result.goal_probability if result.goal_probability is not None else result.goal_percent
     return plan_goal(result.observed, result.labels, likelihood, result.goals,
-                     result.info.resolution, robot, weights, previous, visited, spent)
+                     result.info.resolution, robot, weights, previous, visited, spent, refuted)

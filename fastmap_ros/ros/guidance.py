@@ -58,8 +58,9 @@ class GuidancePublisher:
         self.state = 'none'  # goal_status's state at the last completion
         self._sent = None  # (goals, state, x, y) of the last goal_pose published
         # while looking for the goals: (goals, where the robot stood at each completion, the exploring
-        # poses it reached), each [(x, y), ...]; goal_pose drops the candidates near them
-        self._visited = ((), [], [])
+        # poses it reached, the seen-goal poses it reached without finding the goal), each [(x, y), ...];
+        # goal_pose drops the candidates near the first two, and the goal cells near the third
+        self._visited = ((), [], [], [])
 
     def set_weights(self, values: dict):
         """Goal-pose score settings (goal_pose.SETTING_FIELDS) changed at run time."""
@@ -69,7 +70,7 @@ class GuidancePublisher:
     def forget(self):
         """The goal changed: where the robot stood and looked counts for one goal only."""
         with self._lock:
-            self._visited = ((), [], [])
+            self._visited = ((), [], [], [])
 
     def publish(self, result, header):
         """The goal pose, the ranked frontiers and the images of one completion; their cost goes into
@@ -98,11 +99,12 @@ class GuidancePublisher:
         status = {'state': 'none', 'goal': format_goal(result.goals, self._layer_names)}
         if result.goals:
             robot, use = self._robot_cell(result.info, header.frame_id)
-            sent = self._sent
+            sent = self._sent if self._sent is not None and self._sent[0] == result.goals else None
             # commitment to the frontier pose sent last (goal_commit_m), for the same goals
-            previous = sent[2:] if sent is not None and sent[0] == result.goals and sent[1] == 'exploring' else None
-            visited, spent = self._remember(result.goals, robot, previous, min_change)
-            plan = plan_for_result(result, robot, weights, previous, visited, spent)
+            previous = sent[2:] if sent is not None and sent[1] == 'exploring' else None
+            seen = sent[2:] if sent is not None and sent[1] == 'seen' else None
+            visited, spent, refuted = self._remember(result.goals, robot, previous, seen, min_change)
+            plan = plan_for_result(result, robot, weights, previous, visited, spent, refuted)
             poses = PoseArray(header=header, poses=[pose_of(result.info, c) for c in plan.candidates])
             self.publishers['frontiers'].publish(poses)
             status['robot_pose'] = use
@@ -129,21 +131,22 @@ class GuidancePublisher:
         self.publishers[GOAL_STATUS].publish(String(data=json.dumps(status, allow_nan=False)))
         self.state = status['state']
 
-    def _remember(self, goals, robot_xy, previous_xy, arrived_m) -> tuple:
-        """(where the robot stood, the exploring poses it reached) so far while looking for goals:
-        robot_xy (None: unknown) added when it is more than MOVED_M from the last, previous_xy (the
-        exploring pose sent last, or None) when the robot stands within arrived_m of it. A goal change
-        (forget()) starts anew."""
+    def _remember(self, goals, robot_xy, previous_xy, seen_xy, arrived_m) -> tuple:
+        """(where the robot stood, the exploring poses it reached, the seen-goal poses it reached)
+        so far while looking for goals: robot_xy (None: unknown) added when it is more than MOVED_M
+        from the last; previous_xy (the exploring pose sent last, or None) and seen_xy (the seen-goal
+        pose sent last, or None) when the robot stands within arrived_m of it: a robot that reached a
+        seen goal and still looks did not find it there. A goal change (forget()) starts anew."""
         with self._lock:
             if self._visited[0] != tuple(goals):
-                self._visited = (tuple(goals), [], [])
-            _, visited, spent = self._visited
+                self._visited = (tuple(goals), [], [], [])
+            _, visited, spent, refuted = self._visited
         if robot_xy is not None:
             if not visited or math.dist(visited[-1], robot_xy) > MOVED_M:
                 visited.append(tuple(robot_xy))
                 del visited[:-MAX_VISITED]
-            if previous_xy is not None and math.dist(previous_xy, robot_xy) <= arrived_m and \
-                    tuple(previous_xy) not in spent:
-                spent.append(tuple(previous_xy))
-                del spent[:-MAX_VISITED]
-        return visited, spent
+            for reached, into in ((previous_xy, spent), (seen_xy, refuted)):
+                if reached is not None and math.dist(reached, robot_xy) <= arrived_m and tuple(reached) not in into:
+                    into.append(tuple(reached))
+                    del into[:-MAX_VISITED]
+        return visited, spent, refuted

@@ -1,9 +1,11 @@
 """`python -m fastmap_ros navbench`: a 2D object-goal navigation benchmark on held-out floors.
 
-The agent starts on a floor's navigable space and looks for a goal category: perfect perception
-within 2.5 m along unobstructed rays (floor cells let rays through; walls and objects stop them and
-are seen), success once it stands within 1 m of any goal cell, a 50 m path budget, a new
-plan every 2 m (or sooner when its path turns out blocked). Policies, on the same episodes:
+The agent starts on a floor's navigable space and looks for a goal category: perception (perfect,
+or with --noise a robot's errors) within 2.5 m along unobstructed rays (floor cells let rays
+through; walls and objects stop them and are seen), success once it stands within 1 m of any goal
+cell, a 50 m path budget, a new plan every 2 m (or sooner when its path turns out blocked). A seen
+goal the agent reaches without success (a false positive) is dropped and it explores on, with every
+policy. Policies, on the same episodes:
 
 - fbe: nearest frontier (path over known free cells);
 - fastmap: fastmap_ros.completion.goal_pose.plan_goal (the node's goal pose) on
@@ -32,6 +34,7 @@ from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
 from fastmap_ros.completion.goal_pose import plan_goal, ScoreWeights, SETTING_FIELDS
 from fastmap_ros.training.splits import split_floors
+from fastmap_ros.worlds.perception_noise import NOISE_LEVELS, PerceivedFloor
 # the robot and its constants, part of navbench's interface (scripts and tests use them from here)
 from fastmap_ros.worlds.robot import (Agent, BUDGET_M, Episode, REPLAN_M, RES, SENSE_M, SQRT2,  # noqa: F401
                                       World)
@@ -102,21 +105,25 @@ def _plans(policy, agents, completer, weights, context):
         for a, r in zip(agents, results):
             box = _window(a, context)
             labels = a.partial_labels()
+            observed = labels >= 0  # what it has a label for (a wall that returned nothing: not)
             likelihood = np.zeros(labels.shape, np.float32)
             labels[box] = r.labels
             likelihood[box] = r.goal_probability
-            out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights, a.target,
-                                 a.stood, a.spent))
+            out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights, a.target,
+                                 a.stood, a.spent, a.refuted))
         return out
     out = []
     for a in agents:
         if policy == 'fbe':
             labels, likelihood, w = a.partial_labels(), np.zeros(a.world.shape, np.float32), \
                 replace(weights, gain_m=0.0, goal_dist=0.0)
+            observed = labels >= 0
         else:  # oracle: the exact path on to the goal is worth taking into account
             labels, w = a.world.labels, ORACLE_WEIGHTS
             likelihood = a.world.goal_cells(a.episode.goal).astype(np.float32)
-        out.append(plan_goal(a.observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w))
+            observed = a.observed
+        # every policy drops a seen goal it reached without success (a false positive of its perception)
+        out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w, refuted=a.refuted))
     return out
 
 
@@ -131,17 +138,24 @@ def _window(agent, context):
 
 
 def remember(agent):
-    """Before a plan, as the node remembers at each completion: where the robot stands, and the
-    exploring pose it was sent to last once it stands within ARRIVED_M of it (spent)."""
+    """Before a plan, as the node remembers at each completion: where the robot stands, the
+    exploring pose it was sent to last once it stands within ARRIVED_M of it (spent), and likewise
+    the seen-goal pose, which a robot still looking did not find the goal at (refuted)."""
     agent.stood.append(agent.pos)
     if agent.target is not None and math.dist(agent.pos, agent.target) * RES <= ARRIVED_M:
         agent.spent.append(agent.target)
+    if agent.seen_target is not None and math.dist(agent.pos, agent.seen_target) * RES <= ARRIVED_M and \
+            agent.seen_target not in agent.refuted:
+        agent.refuted.append(agent.seen_target)
 
 
 def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(), context=0, progress=None,
-               sense_m: float = SENSE_M):
-    """-> [Agent] after every episode ended, in episode order (agents advance in lockstep)."""
-    agents = [Agent(worlds[e.world], e, sense_m=sense_m) for e in episodes]
+               sense_m: float = SENSE_M, noise: str = 'clean', seed: int = 0):
+    """-> [Agent] after every episode ended, in episode order (agents advance in lockstep). noise: a
+    perception-noise level (worlds/perception_noise.py); episode k perceives its floor with noise seed
+    (seed, k), the same for every policy."""
+    agents = [Agent(worlds[e.world], e, sense_m=sense_m, perceived=perceived(worlds[e.world], noise, (seed, k)))
+              for k, e in enumerate(episodes)]
     while True:
         active = [a for a in agents if not a.done]
         if not active:
@@ -151,11 +165,17 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
         for a, plan in zip(active, _plans(policy, active, completer, weights, context)):
             a.plans += 1
             a.target = (plan.pose.row, plan.pose.col) if plan.pose is not None and not plan.goal_seen else None
+            a.seen_target = (plan.pose.row, plan.pose.col) if plan.pose is not None and plan.goal_seen else None
             moved = a.move_to((plan.pose.row, plan.pose.col)) if plan.pose is not None else 0.0
             if plan.pose is None or moved == 0.0 and not a.done:
                 a.done = True  # nowhere to go, or stuck
             if a.done and progress is not None:
                 progress.update(1)
+
+
+def perceived(world, noise: str, seed):
+    """The PerceivedFloor of a world at a noise level, or None for clean (perfect perception)."""
+    return None if noise == 'clean' else PerceivedFloor(world.labels, noise, seed)
 
 
 def metrics(agents) -> dict:
@@ -215,14 +235,15 @@ def picture(runs: dict, worlds, episodes, path: str, count: int = 4, scale: int 
 
 
 def benchmark(worlds, episodes, policies, completer=None, weights=ScoreWeights(), context=0, progress=True,
-              sense_m: float = SENSE_M):
+              sense_m: float = SENSE_M, noise: str = 'clean', seed: int = 0):
     """-> ({policy: metrics}, {policy: [Agent]}, {policy: seconds})."""
     from tqdm import tqdm
     results, runs, seconds = {}, {}, {}
     for policy in policies:
         t0 = time.perf_counter()
         with tqdm(total=len(episodes), desc=policy, disable=not progress, leave=False) as bar:
-            runs[policy] = run_policy(policy, worlds, episodes, completer, weights, context, bar, sense_m)
+            runs[policy] = run_policy(policy, worlds, episodes, completer, weights, context, bar, sense_m,
+                                      noise, seed)
         seconds[policy] = time.perf_counter() - t0
         results[policy] = metrics(runs[policy])
     return results, runs, seconds
@@ -243,6 +264,9 @@ def main(argv=None):
                     help='navbench\'s own choices: ' + '; '.join(
                         f'{k}: {v[0]} categories, starts {v[1]:g}-{v[2]:g} m, sensor {v[3]:g} m'
                         for k, v in VARIATIONS.items()).replace('1e+09', 'any'))
+    ap.add_argument('--noise', choices=NOISE_LEVELS, default='clean',
+                    help='perception noise of every policy but the oracle (worlds/perception_noise.py); '
+                         'success is scored on the true floor (default: clean)')
     ap.add_argument('--context-cells', type=int, default=0,
                     help='cells of the square around the agent given to the model; 0 = the whole map (default)')
     ap.add_argument('--picture', default='navbench.png', help='PNG of the first episodes (default navbench.png)')
@@ -269,9 +293,9 @@ def main(argv=None):
                                  house_completion=args.house_completion)
     t0 = time.perf_counter()
     results, runs, seconds = benchmark(worlds, episodes, policies, completer, weights, args.context_cells,
-                                       not args.no_progress, sense_m)
-    print(f'{args.dataset} {args.split} ({args.variation}): {len(episodes)} episodes on {len(worlds)} maps, '
-          f'seed {args.seed}; '
+                                       not args.no_progress, sense_m, args.noise, args.seed)
+    print(f'{args.dataset} {args.split} ({args.variation}, noise {args.noise}): {len(episodes)} episodes on '
+          f'{len(worlds)} maps, seed {args.seed}; '
           f'gain_m={weights.gain_m} radius_m={weights.radius_m} gain_stat={weights.gain_stat} '
           f'goal_dist={weights.goal_dist} commit_m={weights.commit_m} '
           f'smoothing={args.likelihood_smoothing} likelihood={args.goal_likelihood} '

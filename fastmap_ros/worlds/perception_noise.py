@@ -155,17 +155,27 @@ class PerceivedFloor:
         the cells seen, each part of them taken through the pose error of the state it was first
         seen in."""
         history = [np.asarray(h, bool) for h in history]
-        last = history[-1]
-        if self.level.drift == 0 and self.level.drift_deg == 0 or len(history) == 1:
+        first_seen = np.full(history[-1].shape, -1, np.int32)
+        for k in range(len(history) - 1, -1, -1):
+            first_seen[history[k]] = k
+        return self.noisy_labels_first_seen(first_seen)
+
+    def noisy_labels_first_seen(self, first_seen) -> np.ndarray:
+        """noisy_labels of a trajectory given as int (H, W): the index of the state each cell was
+        first seen in (-1: not seen yet); what a robot that keeps one such map needs (navbench)."""
+        first_seen = np.asarray(first_seen)
+        last = first_seen >= 0
+        states = int(first_seen.max()) + 1 if last.any() else 1
+        if self.level.drift == 0 and self.level.drift_deg == 0 or states == 1:
             return np.where(last, self.perceived, -1).astype(np.int8)
         H, W = last.shape
         out = np.full((H, W), -1, np.int8)
-        errors = self.pose_errors(len(history))
-        before = np.zeros((H, W), bool)
-        for obs, (dy, dx, a) in zip(history, errors):
-            new = obs & ~before
-            before |= obs
-            ys, xs = np.nonzero(new)
+        errors = self.pose_errors(states)
+        cells = np.flatnonzero(last)
+        cells = cells[np.argsort(first_seen.ravel()[cells], kind='stable')]
+        bounds = np.searchsorted(first_seen.ravel()[cells], np.arange(states + 1))
+        for k, (dy, dx, a) in enumerate(errors):
+            ys, xs = np.divmod(cells[bounds[k]:bounds[k + 1]], W)
             if not len(ys):
                 continue
             cy, cx = ys.mean(), xs.mean()  # the pose error turns the scan about where it was taken

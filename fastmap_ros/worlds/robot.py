@@ -101,12 +101,19 @@ class Agent:
     target: tuple = None  # the frontier pose (row, col) it was sent to last: the goal pose's commitment
     stood: list = field(default_factory=list)  # (row, col) where it stood at each plan
     spent: list = field(default_factory=list)  # the frontier poses (row, col) it was sent to and reached
+    seen_target: tuple = None  # the seen-goal pose (row, col) it was sent to last
+    refuted: list = field(default_factory=list)  # the seen-goal poses it reached without success
     budget_m: float = BUDGET_M
     sense_m: float = SENSE_M
+    # how it perceives what it sees: a worlds.perception_noise.PerceivedFloor of the world's labels
+    # (misses, confusions, false positives, wall holes, drift by the plan a cell was first seen at), or
+    # None: perfectly. Moves and success always follow the true floor.
+    perceived: object = None
 
     def __post_init__(self):
         self.pos = tuple(self.episode.start)
         self.observed = np.zeros(self.world.shape, bool)
+        self.first_seen = np.full(self.world.shape, -1, np.int32)  # the plan each cell was first seen at
         self.path = [self.pos]
         self.observe()
 
@@ -121,10 +128,15 @@ class Agent:
         seen = inside & (stopped_before == 0)
         self.observed[cy[seen], cx[seen]] = True
         self.observed[self.pos] = True
+        self.first_seen[self.observed & (self.first_seen < 0)] = self.plans
         if self.episode.goal is not None and self.world.success_region(self.episode.goal)[self.pos]:
             self.done = self.success = True
 
     def partial_labels(self) -> np.ndarray:
+        """The map the robot has made: int8 labels, -1 where not seen (or, perceived, a wall that
+        returned nothing)."""
+        if self.perceived is not None:
+            return self.perceived.noisy_labels_first_seen(self.first_seen)
         return np.where(self.observed, self.world.labels, -1).astype(np.int8)
 
     def move_to(self, target):
