@@ -299,12 +299,14 @@ class NodeClient:
         self._thread.join(timeout=5.0)
 
 
-def run_node(client, layer_names, worlds, episodes, sense_m, compare=None):
+def run_node(client, layer_names, worlds, episodes, sense_m, compare=None, noise='clean', seed=0):
     """navbench's episodes, one after another, through the node; -> ([Agent], stats dict).
-    compare: (MapCompleter, ScoreWeights) to plan every decision in-process as navbench does."""
+    compare: (MapCompleter, ScoreWeights) to plan every decision in-process as navbench does;
+    noise: the perception noise of the maps sent (navbench --noise; the same per episode)."""
     agents, answers, ends, robot_use, matches = [], Counter(), Counter(), Counter(), []
-    for e in episodes:
-        agent = navbench.Agent(worlds[e.world], e, sense_m=sense_m)
+    for k, e in enumerate(episodes):
+        agent = navbench.Agent(worlds[e.world], e, sense_m=sense_m,
+                               perceived=navbench.perceived(worlds[e.world], noise, (seed, k)))
         answer = client.begin(agent, layer_names[e.goal])
         while True:
             answers[answer.kind] += 1
@@ -312,7 +314,9 @@ def run_node(client, layer_names, worlds, episodes, sense_m, compare=None):
             navbench.remember(agent)  # the node's memory of poses, for the in-process plan
             if compare is not None and answer.status:
                 matches.append(_match(agent, answer, *compare))
-            agent.target = answer.cell if (answer.status or {}).get('state') == 'exploring' else None
+            state = (answer.status or {}).get('state')
+            agent.target = answer.cell if state == 'exploring' else None
+            agent.seen_target = answer.cell if state == 'seen' else None
             agent.plans += 1
             moved = agent.move_to(answer.cell) if answer.cell is not None else 0.0
             if answer.cell is None or moved == 0.0 and not agent.done:
@@ -375,6 +379,8 @@ OPTIONS = (
     ('--variation', dict(choices=tuple(navbench.VARIATIONS), default='default',
                          help="navbench's variations (python -m fastmap_ros navbench --help)")),
     ('--policies', dict(default=','.join(POLICIES), help=f'one or more of {",".join(POLICIES)}')),
+    ('--noise', dict(choices=navbench.NOISE_LEVELS, default='clean',
+                     help='perception noise of the maps every policy gets (navbench --noise)')),
     ('--node-param', dict(action='append', default=[], metavar='NAME:=VALUE',
                           help='a parameter of the node (repeatable), e.g. threads:=1')),
     ('--timeout', dict(type=float, default=60.0, help='seconds to wait for each answer of the node')),
@@ -406,12 +412,14 @@ def main(argv=None, worlds=None):
     for policy in policies:
         t0 = time.perf_counter()
         if policy == 'fbe':
-            agents = navbench.run_policy('fbe', worlds, episodes, sense_m=sense_m)
+            agents = navbench.run_policy('fbe', worlds, episodes, sense_m=sense_m, noise=args.noise, seed=args.seed)
         else:
-            agents, stats, shown = run_with_node(params, worlds, episodes, sense_m, args.timeout, args.compare)
+            agents, stats, shown = run_with_node(params, worlds, episodes, sense_m, args.timeout, args.compare,
+                                                 args.noise, args.seed)
         seconds[policy] = time.perf_counter() - t0
         results[policy] = navbench.metrics(agents)
-    print(f'{source} ({args.variation}): {len(episodes)} episodes on {len(worlds)} maps, seed {args.seed}; '
+    print(f'{source} ({args.variation}, noise {args.noise}): {len(episodes)} episodes on {len(worlds)} maps, '
+          f'seed {args.seed}; '
           f'node parameters given: {" ".join(f"{k}:={v}" for k, v in params.items()) or "none"}')
     if shown:
         print('node parameters in use: ' + ' '.join(f'{k}={v}' for k, v in shown.items()))
@@ -429,7 +437,7 @@ def main(argv=None, worlds=None):
     return 0
 
 
-def run_with_node(params, worlds, episodes, sense_m, timeout, compare):
+def run_with_node(params, worlds, episodes, sense_m, timeout, compare, noise='clean', seed=0):
     """Start the node, run the episodes through it, stop it; -> ([Agent], stats, node parameters)."""
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     domain = claim_domain()
@@ -444,7 +452,7 @@ def run_with_node(params, worlds, episodes, sense_m, timeout, compare):
                 from fastmap_ros.completion.completer import MapCompleter
                 values = {k: typed(k, v) for k, v in params.items() if k in SETTING_FIELDS}
                 comparison = (MapCompleter(threads=1, backend='torch'), ScoreWeights().with_settings(values))
-            agents, stats = run_node(client, layer_names, worlds, episodes, sense_m, comparison)
+            agents, stats = run_node(client, layer_names, worlds, episodes, sense_m, comparison, noise, seed)
             shown = client.parameters(SHOWN_PARAMS)
             shown['backend_in_use'] = client.diagnostic('backend')
             shown['maps_dropped'] = client.diagnostic('maps_dropped')

@@ -76,3 +76,34 @@ def test_levels_are_the_documented_ones():
     assert list(LEVELS) == ['clean', 'low', 'medium', 'high']
     with pytest.raises(ValueError, match='noise level'):
         PerceivedFloor(np.zeros((4, 4), np.int8), 'loud')
+
+
+def test_objmask50_under_noise_feeds_the_noisy_view_and_scores_the_clean_truth():
+    """eval --noise on objmask50: the predictor gets the perceived layers of the observed cells (a
+    wall that returned nothing unobserved), the same for a seed; the metrics get the clean truth."""
+    from fastmap_ros.training import evaluate as ev
+    from fastmap_ros.training.data import Case, noisy_cases
+    rng = np.random.default_rng(0)
+    truth = np.zeros((16, 224, 224), bool)
+    truth[0, 20:200, 20:200] = True
+    for k in range(12):  # chairs and couches on the floor
+        y, x = rng.integers(30, 180, 2)
+        truth[1 + k % 2, y:y + 8, x:x + 8] = True
+        truth[0, y:y + 8, x:x + 8] = False
+    observed = np.zeros((224, 224), bool)
+    observed[:, :112] = True
+    cases = [Case(truth, observed, 1)] * 4
+    assert noisy_cases(cases, 'clean') == cases
+    noisy = noisy_cases(cases, 'high', seed=3)
+    again = noisy_cases(cases, 'high', seed=3)
+    assert all((a.input_layers == b.input_layers).all() for a, b in zip(noisy, again))
+    assert any((n.input_layers != c.layers).any() for n, c in zip(noisy, cases))
+    assert all(not n.input_layers[:, ~observed].any() and (n.truth == truth).all() and
+               (n.observed == observed).all() for n in noisy)
+    seen = []
+
+    def predictor(layers, obs, goal):
+        seen.append((layers.copy(), obs.copy()))
+        return layers, layers[goal]
+    ev.evaluate(predictor, noisy[:1])
+    assert (seen[0][0] == noisy[0].input_layers).all() and (seen[0][1] == noisy[0].input_observed).all()

@@ -4,8 +4,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from msg_adapters import labels_to_layers, layers_to_labels
+
 from fastmap_ros.model.layers import GRID, NUM_LAYERS, PATCH, WINDOW
 from fastmap_ros.training.masking import make_mask, pick_goal
+from fastmap_ros.worlds.perception_noise import PerceivedFloor
 
 
 def load_floors(path: str, names=None, exclude=()) -> dict:
@@ -100,6 +103,28 @@ def objmask50_cases(floors: dict, count: int, seed: int = 0) -> list:
     rng = np.random.default_rng(seed)
     floor_list = [floors[k] for k in sorted(floors)]
     return [objmask50_case(floor_list, rng) for _ in range(count)]
+
+
+@dataclass
+class NoisyCase(Case):
+    """A case whose input is what a noisy robot perceives of its observed cells; truth, observed
+    (the cells scored as seen) and goal as the clean case's."""
+    input_layers: np.ndarray = None  # uint8 (16, 224, 224)
+    input_observed: np.ndarray = None  # bool (224, 224): observed less the walls that returned nothing
+
+
+def noisy_cases(cases: list, noise: str, seed: int = 0) -> list:
+    """The cases as a robot with perception noise (worlds/perception_noise.py, one view: no drift)
+    sees their observed cells; case k with noise seed (seed, k). 'clean' gives the cases as they are."""
+    if noise == 'clean':
+        return list(cases)
+    out = []
+    for k, c in enumerate(cases):
+        perceived = PerceivedFloor(layers_to_labels(c.truth.astype(np.uint8)), noise, (seed, k)).perceived
+        seen = c.observed & (perceived >= 0)
+        layers, _ = labels_to_layers(np.where(seen, perceived, -1).astype(np.int8), NUM_LAYERS)
+        out.append(NoisyCase(c.truth, c.observed, c.goal, layers & seen, seen))
+    return out
 
 
 def cases_to_arrays(cases: list) -> dict:

@@ -20,7 +20,7 @@ from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.baselines import nearest_observed_fill, observed_only
 from fastmap_ros.model.checkpoint import DEFAULT_MODEL, WEIGHTS_DIR
-from fastmap_ros.training.data import load_floors, objmask50_cases
+from fastmap_ros.training.data import load_floors, noisy_cases, objmask50_cases
 from fastmap_ros.runtime.inference import DECODE_MODES, FastMap
 from fastmap_ros.model.layers import GRID, NUM_LAYERS, PATCH
 from fastmap_ros.model.sscnav_unet import SSCNAV_MODEL, load_unet
@@ -78,10 +78,13 @@ def evaluate(predictor, cases, oracle: bool = False) -> dict:
     metrics = ObjMaskMetrics()
     elapsed = 0.0
     for c in cases:
-        layers = c.layers.astype(np.float32)
+        # a NoisyCase's input is what a noisy robot perceived; the score is against the clean truth
+        noisy = getattr(c, 'input_layers', None) is not None
+        layers = (c.input_layers if noisy else c.layers).astype(np.float32)
+        observed = c.input_observed if noisy else c.observed
         t = time.perf_counter()
-        probs, likelihood = (predictor(layers, c.observed, c.goal, c.truth) if oracle
-                             else predictor(layers, c.observed, c.goal))
+        probs, likelihood = (predictor(layers, observed, c.goal, c.truth) if oracle
+                             else predictor(layers, observed, c.goal))
         elapsed += time.perf_counter() - t
         metrics.add(c.truth, c.observed, c.goal, probs, likelihood)
     out = metrics.summary()
@@ -176,8 +179,9 @@ def main(argv=None):
                     help="objmask50: the paper's half-masked windows; robot: a robot's exploration states, "
                          'the whole floor through the node\'s path (training/robot_protocol.py)')
     ap.add_argument('--noise', choices=NOISE_LEVELS, default='clean',
-                    help='--protocol robot: perception noise on what the robot saw (worlds/perception_noise.py); '
-                         'scored against the clean truth')
+                    help='perception noise on what the robot saw (worlds/perception_noise.py): on the '
+                         "observed cells of objmask50's windows, or along the robot's trajectory; scored "
+                         'against the clean truth')
     ap.add_argument('--states', type=int, default=150, help='--protocol robot: states per dataset, evenly spaced')
     args = ap.parse_args(argv)
     if args.protocol == 'robot':
@@ -186,9 +190,9 @@ def main(argv=None):
         floors = load_floors(args.maps or GIBSON_MAPS, names=None if args.floors == 'all' else args.floors.split(','))
     else:
         floors = split_floors(args.dataset, args.split, maps=args.maps)
-    cases = objmask50_cases(floors, args.cases, args.seed)
+    cases = noisy_cases(objmask50_cases(floors, args.cases, args.seed), args.noise, args.seed)
     where = sorted(floors) if len(floors) <= 5 else f'{len(floors)} maps of {args.dataset} {args.split}'
-    print(f'objmask50: {len(cases)} cases from {where} (seed {args.seed})')
+    print(f'objmask50: {len(cases)} cases from {where} (seed {args.seed}), noise {args.noise}')
     rows = {}
     model = FastMap(args.model, threads=args.threads, decode=args.decode, backend=args.backend)
     source = args.goal_likelihood
