@@ -319,7 +319,8 @@ def run_node(client, layer_names, worlds, episodes, sense_m, compare=None, noise
             agent.seen_target = answer.cell if state == 'seen' else None
             agent.plans += 1
             moved = agent.move_to(answer.cell) if answer.cell is not None else 0.0
-            if answer.cell is None or moved == 0.0 and not agent.done:
+            agent.stuck = agent.stuck + 1 if moved == 0.0 else 0  # as navbench's agents
+            if answer.cell is None or agent.stuck >= navbench.MAX_STUCK and not agent.done:
                 agent.done = True
                 ends[NO_POSE.get(answer.kind, answer.kind) if answer.cell is None
                      else f'stuck ({answer.kind} pose)'] += 1

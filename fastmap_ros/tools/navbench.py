@@ -52,6 +52,7 @@ VARIATIONS = {'default': ('habitat', MIN_START_M, MAX_START_M, SENSE_M),
               'sensor_1.5m': ('habitat', MIN_START_M, MAX_START_M, 1.5),
               'sensor_4m': ('habitat', MIN_START_M, MAX_START_M, 4.0)}
 MIN_GOAL_CELLS = 10
+MAX_STUCK = 3  # plans in a row that do not move the agent end its episode
 POLICIES = ('fbe', 'fastmap', 'oracle')
 # the oracle's score: the path on to the true goal counted in full, the gain as before the score tuning
 ORACLE_WEIGHTS = ScoreWeights(gain_m=5.0, radius_m=1.5, goal_dist=1.0, gain_stat='max')
@@ -123,7 +124,9 @@ def _plans(policy, agents, completer, weights, context):
             likelihood = a.world.goal_cells(a.episode.goal).astype(np.float32)
             observed = a.observed
         # every policy drops a seen goal it reached without success (a false positive of its perception)
-        out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w, refuted=a.refuted))
+        # and, as explore_lite blacklists frontiers, a frontier pose it reached (spent)
+        out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w, spent=a.spent,
+                             refuted=a.refuted))
     return out
 
 
@@ -167,8 +170,9 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
             a.target = (plan.pose.row, plan.pose.col) if plan.pose is not None and not plan.goal_seen else None
             a.seen_target = (plan.pose.row, plan.pose.col) if plan.pose is not None and plan.goal_seen else None
             moved = a.move_to((plan.pose.row, plan.pose.col)) if plan.pose is not None else 0.0
-            if plan.pose is None or moved == 0.0 and not a.done:
-                a.done = True  # nowhere to go, or stuck
+            a.stuck = a.stuck + 1 if moved == 0.0 else 0
+            if plan.pose is None or a.stuck >= MAX_STUCK and not a.done:
+                a.done = True  # nowhere to go, or stuck (the plans that follow a pose it stands at are spent)
             if a.done and progress is not None:
                 progress.update(1)
 

@@ -13,6 +13,9 @@ from fastmap_ros.worlds.paths import geodesic, SQRT2
 
 RES = 0.05
 SENSE_M, SUCCESS_M, BUDGET_M, REPLAN_M = 2.5, 1.0, 50.0, 2.0
+# a navigator's goal tolerance: a pose that is not free in truth is reached this near (nav2's default
+# xy_goal_tolerance is 0.25 m)
+GOAL_TOLERANCE_CELLS = 5
 NEIGHBOURS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
 
 
@@ -103,6 +106,7 @@ class Agent:
     spent: list = field(default_factory=list)  # the frontier poses (row, col) it was sent to and reached
     seen_target: tuple = None  # the seen-goal pose (row, col) it was sent to last
     refuted: list = field(default_factory=list)  # the seen-goal poses it reached without success
+    stuck: int = 0  # plans in a row that did not move it
     budget_m: float = BUDGET_M
     sense_m: float = SENSE_M
     # how it perceives what it sees: a worlds.perception_noise.PerceivedFloor of the world's labels
@@ -145,10 +149,12 @@ class Agent:
         passable = ~self.observed | self.world.navigable
         goal = np.zeros_like(passable)
         goal[target] = True
+        if not passable[target]:  # a pose off the true floor (a drifted or smeared map): as near as it gets
+            goal = ndimage.binary_dilation(goal, np.ones((3, 3), bool), GOAL_TOLERANCE_CELLS) & passable
         field_ = geodesic(passable, goal)
         moved = 0.0
         H, W = self.world.shape
-        while not self.done and moved < REPLAN_M and self.pos != tuple(target):
+        while not self.done and moved < REPLAN_M and not goal[self.pos]:
             y, x = self.pos
             best, step = None, None
             for dy, dx in NEIGHBOURS:
