@@ -38,6 +38,13 @@ except ImportError:  # the hypothesis tests skip themselves
     pass
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    """The ROS domains the test claims for its children are given back once it has run."""
+    with ros_env.released_after():
+        yield
+
+
 def pytest_sessionfinish(session):
     shutil.rmtree(RUN_DIR, ignore_errors=True)
 

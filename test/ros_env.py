@@ -2,9 +2,11 @@
 each, a ROS namespace of the run's own, a whitelisted ROS environment, and the package's own
 variables cleared.
 
-A domain is claimed with an exclusive flock on a file named after it in LOCK_DIR, held until this
-process ends (the kernel drops it then, also after a crash), so two test runs on one host never
-share a domain, whatever their process ids.
+A domain is claimed with an exclusive flock on a file named after it in LOCK_DIR, so two test runs
+on one host never share a domain, whatever their process ids. The run's own domain is held until the
+process ends (the kernel drops it then, also after a crash); a domain a test claims for its child
+processes is released once the test has run (released_after(): conftest wraps each test's call in
+it), when its children have exited, so a run holds a few domains at a time, not one per test.
 
 Every ROS name the run creates carries a per-run prefix as well, so that two runs that did end up on
 one domain (in containers with a /tmp, and so domain locks, of their own) still do not talk to each
@@ -16,6 +18,7 @@ completer's namespace under it, `__ns:=/r1` to `<namespace>/r1`), and tests give
 names relative, so that they resolve in it. The node's /diagnostics is absolute (as nav2's): a
 remap (remaps()) moves it to <namespace>/diagnostics. Only the system topics /rosout and
 /parameter_events stay at the root."""
+import contextlib
 import fcntl
 import os
 import secrets
@@ -29,6 +32,7 @@ ROS_PREFIXES = ('ROS_', 'RMW_', 'RCUTILS_', 'FASTRTPS_', 'FASTDDS_', 'CYCLONEDDS
 PACKAGE_VARIABLES = ('FASTMAP_BACKEND', 'FASTMAP_CACHE')  # set by environment(), never inherited
 NAMESPACE_VARIABLE = 'FASTMAP_TEST_NS'  # the run's ROS namespace, set by environment()
 _held = {}  # domain -> open lock file
+_scopes = []  # lists of the domains claimed inside each released_after(), innermost last
 
 
 def new_namespace() -> str:
@@ -79,8 +83,32 @@ def claim_domain(avoid=()) -> int:
             f.close()
             continue
         _held[domain] = f
+        if _scopes:
+            _scopes[-1].append(domain)
         return domain
     raise RuntimeError(f'every ROS domain in {DOMAINS.start}..{DOMAINS.stop - 1} is taken on this host')
+
+
+def release_domain(domain: int):
+    """Give a claimed domain back (its lock dropped): another run may claim it now."""
+    f = _held.pop(domain, None)
+    if f is not None:
+        fcntl.flock(f, fcntl.LOCK_UN)
+        f.close()
+
+
+@contextlib.contextmanager
+def released_after():
+    """The domains claimed inside are released at its end (a test's call: its children have exited
+    and its clients closed in its own finally blocks)."""
+    claimed = []
+    _scopes.append(claimed)
+    try:
+        yield claimed
+    finally:
+        _scopes.remove(claimed)
+        for domain in claimed:
+            release_domain(domain)
 
 
 def environment(domain: int, cache_dir: str, log_dir: str, namespace: str) -> dict:

@@ -54,3 +54,17 @@ def test_the_run_s_namespace_and_a_child_node_s_command_line():
     assert in_run_namespace([]) == ['--ros-args', '-r', f'__ns:={ns}', *diagnostics]
     assert in_run_namespace(['--ros-args', '-r', '__ns:=/r1', '-p', 'threads:=1']) == [
         '--ros-args', '-r', f'__ns:={ns}/r1', '-p', 'threads:=1', '--ros-args', *diagnostics]
+
+
+def test_a_domain_claimed_for_a_child_is_released_after_the_test():
+    """Inside released_after() (each test's call) a claimed domain is held, so another process cannot
+    take it; after it, another process can: a run does not hold one domain per test till its end."""
+    probe = ('import fcntl, sys\nf = open(sys.argv[1], "a")\n'
+             'try:\n    fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)\nexcept OSError:\n    sys.exit(3)\n')
+    with ros_env.released_after() as claimed:
+        domain = ros_env.claim_domain()
+        lock = os.path.join(ros_env.LOCK_DIR, f'{domain}.lock')
+        assert claimed == [domain]
+        assert subprocess.run([sys.executable, '-c', probe, lock]).returncode == 3
+    assert domain not in ros_env._held
+    assert subprocess.run([sys.executable, '-c', probe, lock]).returncode == 0
