@@ -142,12 +142,18 @@ class Process:
         with self._cond:
             return ''.join(self.lines)
 
-    def wait_line(self, text: str, timeout: float = TIMEOUT) -> str:
-        """-> the first output line containing text; fails if the process ends first."""
+    def mark(self) -> int:
+        """The number of output lines so far: wait_line(..., start=mark()) takes only later ones."""
+        with self._cond:
+            return len(self.lines)
+
+    def wait_line(self, text: str, timeout: float = TIMEOUT, start: int = 0) -> str:
+        """-> the first output line from index start on containing text; fails if the process ends
+        first."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                for line in self.lines:
+                for line in self.lines[start:]:
                     if text in line:
                         return line
                 assert self.proc.poll() is None or self._reader.is_alive(), \

@@ -1,7 +1,6 @@
 """The installed `completer` publishes where to go: fastmap/goal_pose, fastmap/frontiers and the
 images (in the run's namespace, as every name here), checked from another process over DDS."""
 import math
-import time
 
 import numpy as np
 import pytest
@@ -15,6 +14,7 @@ from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_values
 from node_process import Client, Inbox, LATCHED, stamp_of, start_completer
 from test_node_process import label_grid
+from test_node_ros_stack import wait_diag
 
 RES = 0.05
 CHAIR_LABEL = 2
@@ -45,14 +45,16 @@ class Guidance:
         msg.header.frame_id = 'map'
         msg.pose.position.x, msg.pose.position.y = x, y
         msg.pose.orientation.w = 1.0
+        mark = self.client.diag.mark()
         self.robot.publish(msg)
-        time.sleep(0.5)  # before the next map: the node ranks from the latest robot pose
+        # before the next map: the node ranks from the latest robot pose, once its diagnostics show it
+        wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}'), start=mark)
 
 
 @pytest.fixture(scope='module')
 def chair_node(tmp_path_factory):
     proc = start_completer(tmp_path_factory.mktemp('goal_pose'), 'backend:=torch', 'goal:=chair')
-    client = Client(proc.domain)
+    client = Client(proc.domain, diagnostics=True)
     yield proc, client, Guidance(client)
     client.close()
     proc.kill()
@@ -86,7 +88,8 @@ def test_unseen_goal_gives_a_frontier_pose_near_high_likelihood(chair_node):
     proc, client, guide = chair_node
     # no robot: an earlier test's robot pose must be stale (robot_pose_timeout_s), so that the pose is
     # the frontier nearest the most likely region (with a robot, path length weighs against the gain)
-    time.sleep(settings.default('robot_pose_timeout_s') + 1.0)
+    timeout = settings.default('robot_pose_timeout_s')
+    wait_diag(client, lambda v: float(v.get('robot_pose_age_s', 'inf')) > timeout + 0.5, timeout=timeout + 30.0)
     _, truth, masks = explore_sequence(21, 224, 224)
     labels = partial_labels(truth, masks[3])
     labels[labels == CHAIR_LABEL] = 1  # no chair seen yet
@@ -126,11 +129,12 @@ def test_images_follow_the_completed_map(chair_node):
 
 def test_no_goal_no_pose_and_images_off(tmp_path):
     proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'publish_images:=false')
-    client = Client(proc.domain)
+    client = Client(proc.domain, diagnostics=True)
     guide = Guidance(client)
     try:
         client.publish_map(label_grid(room_with_a_chair(), (21, 0)))
-        time.sleep(1.0)
+        # the completion is over (guidance is published before its diagnostics) with no goal: nothing
+        wait_diag(client, lambda v: v.get('maps_completed') == '1' and v.get('goal_state') == 'none')
         assert guide.goal_pose.count() == 0 and guide.frontiers.count() == 0
         assert all(inbox.count() == 0 for inbox in guide.images.values())
         client.set_goal('chair')  # the node completes the latest map again: now there is a pose

@@ -116,8 +116,9 @@ def test_input_errors_name_the_topic_the_field_and_the_input_to_use(tmp_path, sc
     proc = start_completer(tmp_path, 'threads:=1', 'backend:=torch', domain=domain)
     try:
         client.wait_connected(client.maps)
+        mark = proc.mark()
         client.maps.publish(label_grid(occupancy_of(partial), (60, 0)))  # a SLAM grid where labels go
-        line = proc.wait_line('input_format:=occupancy')
+        line = proc.wait_line('input_format:=occupancy', start=mark)
         assert 'fastmap/semantic_map: data: labels must be in -1..16, got -1..100' in line, line
         assert 'occupancy grid (0 free, 100 occupied)' in line and 'occupancy_topic' in line, line
     finally:
@@ -134,8 +135,9 @@ def test_input_errors_name_the_topic_the_field_and_the_input_to_use(tmp_path, sc
         odom = category_grid(partial, 1, (62, 0))
         odom.header.frame_id = 'odom'
         client.wait_connected(client.layer_pubs[layer_topic('chair')])
+        mark = proc.mark()
         client.layer_pubs[layer_topic('chair')].publish(odom)
-        line = proc.wait_line("header.frame_id 'odom' differs from the map's 'map'")
+        line = proc.wait_line("header.frame_id 'odom' differs from the map's 'map'", start=mark)
         assert 'fastmap/semantic_map/chair: ' in line, line
         # nothing lost: the next good layer completes again
         mark = client.inbox['completed_map'].mark()

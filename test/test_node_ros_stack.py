@@ -105,9 +105,10 @@ def test_two_namespaced_nodes_on_one_domain_with_one_params_file(tmp_path, maps)
         assert codes[ns] == 0 and 'Traceback' not in proc.output, proc.output
 
 
-def wait_diag(client, pred, timeout=60.0):
+def wait_diag(client, pred, timeout=60.0, start=0):
+    """The values of the first of the node's diagnostics from index start on that satisfy pred."""
     return diag_values(status_of(client.diag.wait(lambda a: status_of(a) is not None
-                                                  and pred(diag_values(status_of(a))), timeout=timeout)))
+                                                  and pred(diag_values(status_of(a))), start, timeout)))
 
 
 def pose_msg(node, kind, x, y, age_s=0.0, frame='map'):
