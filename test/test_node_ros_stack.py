@@ -405,6 +405,78 @@ def test_completed_occupancy_for_rviz_and_nav2(tmp_path, maps, model):
     assert code == 0 and 'Traceback' not in proc.output, proc.output
 
 
+def test_goal_likelihood_fused_at_start_and_changed_while_running(tmp_path, maps, model):
+    """goal_likelihood: fused gives MapCompleter's fused likelihood, and set at run time to prior
+    (or back) the next completion follows it; diagnostics name the source in use."""
+    from fastmap_ros.completion.completer import MapCompleter
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', 'goal_likelihood:=fused')
+    client = Client(proc.domain, diagnostics=True)
+    try:
+        msg = label_grid(maps[3], (91, 0))
+        fused = grid_values(client.publish_map(msg)['goal_likelihood'])
+        assert wait_diag(client, lambda v: v.get('maps_completed') == '1')['goal_likelihood'] == 'fused'
+        bed = (LAYER_NAMES.index('bed'),)
+        want = {source: MapCompleter(model, likelihood=source).complete_label_msg(msg, bed).goal_percent
+                for source in ('fused', 'prior')}
+        np.testing.assert_array_equal(fused, want['fused'])
+        assert (want['fused'] != want['prior']).any()
+        assert client.set_parameters('completer', goal_likelihood='prior')[0].successful
+        marks = client.marks()
+        client.call()
+        prior = grid_values(client.outputs_for((91, 0), marks)['goal_likelihood'])
+        np.testing.assert_array_equal(prior, want['prior'])
+        assert wait_diag(client, lambda v: v.get('goal_likelihood') == 'prior')
+        assert not client.set_parameters('completer', goal_likelihood='oracle')[0].successful
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_robot_pose_none_in_another_frame_and_from_a_best_effort_publisher(tmp_path):
+    """goal_status says how the robot pose was used: none before any pose, used from a best-effort
+    publisher (odometry often is), frame for a pose in another frame (no tf here)."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', 'robot_pose_timeout_s:=0.0')
+    client = Client(proc.domain, diagnostics=True)
+    goals = Goals(client)
+    goals.robot = client.node.create_publisher(
+        PoseStamped, 'fastmap/robot_pose', QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    labels = corridor()
+    try:
+        client.publish_map(label_grid(labels, (101, 0)))
+        assert goals.status_for((101, 0))['robot_pose'] == 'none'
+        goals.send_robot(5.0, 0.5)
+        client.publish_map(label_grid(labels, (102, 0)))
+        assert goals.status_for((102, 0))['robot_pose'] == 'used'
+        mark = proc.mark()
+        goals.send_robot(5.5, 0.5, frame='odom')  # another position: the diagnostics show this one
+        client.publish_map(label_grid(labels, (103, 0)))
+        status = goals.status_for((103, 0))
+        assert status['robot_pose'] == 'frame' and status['state'] == 'exploring', status
+        assert "robot pose in frame 'odom', the map is in 'map'" in proc.wait_line('robot pose in frame', start=mark)
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
+def test_publish_goal_pose_false_offers_no_guidance_topics(tmp_path, maps):
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', 'publish_goal_pose:=false')
+    client = Client(proc.domain, diagnostics=True)
+    try:
+        client.publish_map(label_grid(maps[3], (111, 0)))
+        wait_diag(client, lambda v: v.get('maps_completed') == '1')
+        user = client.node
+        assert user.count_publishers('fastmap/completed_map') == 1
+        for name in ('goal_pose', 'frontiers', 'goal_status'):
+            assert user.count_publishers(f'fastmap/{name}') == 0, name
+        assert 'goal_pose' not in proc.wait_line('outputs under ')
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
 def test_package_log_lines_reach_rosout(tmp_path):
     """A warning of the package's Python logging (runtime/backends.py: a cached ONNX graph that
     does not load) reaches /rosout through the node logger, with the node's name and WARN level."""
