@@ -569,3 +569,23 @@ def test_the_documented_options_give_what_map_completer_gives_with_those_setting
     assert_same_outputs(got, expected(same, read(src)[0], explore_goal))
     defaults = expected(MapCompleter(FastMap(tiny_path, threads=1)), read(src)[0], explore_goal)
     assert any(got[k] != defaults[k] for k in got if k[0] == '/fastmap/goal_likelihood')
+
+
+def test_goal_topic_option_reads_the_goals_from_that_topic(tiny_path, capsys, tmp_path, bag_path, make_bags):
+    """--goal-topic: goals come from the topic given. The explore bag's goals on /fastmap/goal, read
+    from /robot1/goal, give the same bag as the original (a relabelled copy of the bag); the original
+    read with --goal-topic naming a topic it lacks completes every map with the --goal given."""
+    src = bag_path('explore_labels.mcap')
+    rows = [('/robot1/goal' if topic == make_bags.GOAL_TOPIC else topic, msgtype, t, raw)
+            for topic, msgtype, t, raw in read(src)[0]]
+    make_bags.write_bag(tmp_path / 'moved.mcap', rows)
+    rc, _, err = run(tiny_path, capsys, tmp_path / 'moved.mcap', tmp_path / 'moved_out.mcap',
+                     '--goal-topic', '/robot1/goal')
+    assert rc == 0, err
+    got = outputs(read(tmp_path / 'moved_out.mcap')[0])
+    same = MapCompleter(FastMap(tiny_path, threads=1))
+    assert_same_outputs(got, expected(same, read(src)[0], explore_goal))
+    rc, _, err = run(tiny_path, capsys, src, tmp_path / 'none_out.mcap', '--goal-topic', '/robot1/goal',
+                     '--goal', 'bed')
+    assert rc == 0, err
+    assert_same_outputs(outputs(read(tmp_path / 'none_out.mcap')[0]), expected(same, read(src)[0], lambda t: (4,)))

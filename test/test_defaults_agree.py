@@ -38,7 +38,9 @@ def test_node_predict_and_bag_tool_agree_with_their_defaults(tmp_path, make_bags
         client = Client(node.domain)
         client.set_goal(GOAL)
         node.wait_line(f'goal: {GOAL}')
-        from_node = grid_values(client.publish_map(msg)['completed_map'])
+        outs = client.publish_map(msg)
+        from_node = grid_values(outs['completed_map'])
+        likelihood_node = grid_values(outs['goal_likelihood'])
     finally:
         if client is not None:
             client.close()
@@ -72,6 +74,9 @@ def test_node_predict_and_bag_tool_agree_with_their_defaults(tmp_path, make_bags
             if topic == '/fastmap/completed_map']
     assert len(done) == 1 and stamp_of(done[0]) == info.stamp
     from_bag = np.asarray(done[0].data, np.int8).reshape(224, 224)
+    (likelihood_bag,) = [np.asarray(store.deserialize_cdr(raw, msgtype).data, np.int8).reshape(224, 224)
+                         for topic, msgtype, _, raw in read_bag(tmp_path / 'out.mcap')
+                         if topic == '/fastmap/goal_likelihood']
 
     # predict writes float16 probabilities (the contract allows it): a cell within float16's step of
     # the 0.5 threshold may round to the other side there, and nowhere else may differ
@@ -79,4 +84,7 @@ def test_node_predict_and_bag_tool_agree_with_their_defaults(tmp_path, make_bags
     assert near_threshold.mean() < 0.01
     np.testing.assert_array_equal(from_node[~near_threshold], from_predict[~near_threshold])
     np.testing.assert_array_equal(from_node, from_bag)
+    # the goal likelihood (the shipped house-scale prior) as well
+    np.testing.assert_array_equal(likelihood_node, likelihood_bag)
+    assert likelihood_node[~observed].max() > 0
     assert (from_node[~observed] != 0).any(), 'the completion adds something to the unknown part'
