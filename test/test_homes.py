@@ -107,3 +107,23 @@ def test_demo_draws_four_panels_from_the_bundled_bag(tmp_path):
         x = 12 + k * (panel_w + 12)
         part = band[:, x + 5:x + panel_w - 5]
         assert (part != 255).any(-1).mean() > 0.3, f'panel {k + 1} is empty'
+
+
+def test_demo_draws_a_floor_of_a_map_archive(tmp_path, capsys):
+    """demo --floor NPZ NAME: a floor of a 16-layer archive (the format of Gibson's train_maps.npz; a
+    generated home here) is explored, replayed into the node and drawn; a name the archive lacks is
+    refused with the names it has."""
+    pytest.importorskip('rclpy')
+    from PIL import Image
+    from fastmap_ros.tools import demo
+    from node_process import fresh_domain
+    layers, _ = synthetic_home(5, 224, 288)
+    npz = tmp_path / 'maps.npz'
+    np.savez_compressed(npz, home_5=layers.astype(np.uint8))
+    out = tmp_path / 'floor.png'
+    assert demo.main(['--floor', str(npz), 'home_5', '--output', str(out), '--domain-id', fresh_domain(),
+                      '--threads', '1', '--backend', 'torch']) == 0
+    assert f'home_5 of {npz}' in capsys.readouterr().out
+    assert np.asarray(Image.open(out).convert('RGB')).shape[1] > 4 * 100
+    with pytest.raises(SystemExit, match='has no floor .Merom_0. .it has home_5.'):
+        demo.floor_inputs(str(npz), 'Merom_0')

@@ -133,3 +133,29 @@ def test_a_false_positive_goal_is_dropped_and_the_search_goes_on(policy, monkeyp
     monkeypatch.setattr(navbench, 'remember', forgetful)
     (control,) = navbench.run_policy(policy, [world], episodes, completer, noise='medium')
     assert not control.success
+
+
+def test_variations_set_the_sensor_and_the_starts(monkeypatch, capsys):
+    """navbench --variation: sensor_1.5m and sensor_4m run the agent with that sensor range (the 4 m
+    one sees more of the corridor at its start), far_starts asks for starts beyond 30 m."""
+    world = navbench.World('dead_end', dead_end_corridor())
+    monkeypatch.setattr(navbench, 'load_worlds', lambda *a, **k: [world])
+    seen, asked = {}, {}
+    real_run, real_episodes = navbench.run_policy, navbench.make_episodes
+
+    def run_policy(policy, worlds, episodes, *args, **kwargs):
+        agents = real_run(policy, worlds, episodes, *args, **kwargs)
+        if agents:  # the 19 m corridor has no start beyond 30 m
+            seen[args[4]] = agents[0].observed.sum()  # benchmark passes sense_m fifth
+        return agents
+
+    def make_episodes(worlds, count, seed, goals, min_start, max_start):
+        asked[min_start] = max_start
+        return real_episodes(worlds, count, seed, goals, min_start, max_start)
+    monkeypatch.setattr(navbench, 'run_policy', run_policy)
+    monkeypatch.setattr(navbench, 'make_episodes', make_episodes)
+    for variation in ('sensor_1.5m', 'sensor_4m', 'far_starts'):
+        assert navbench.main(['--variation', variation, '--policies', 'fbe', '--episodes', '2', '--picture', '',
+                              '--no-progress']) == 0
+        assert f'({variation}, noise clean)' in capsys.readouterr().out
+    assert set(seen) == {1.5, 4.0} and seen[4.0] > seen[1.5] and asked[navbench.MAX_START_M] > 1e6
