@@ -159,3 +159,45 @@ def test_variations_set_the_sensor_and_the_starts(monkeypatch, capsys):
                               '--no-progress']) == 0
         assert f'({variation}, noise clean)' in capsys.readouterr().out
     assert set(seen) == {1.5, 4.0} and seen[4.0] > seen[1.5] and asked[navbench.MAX_START_M] > 1e6
+
+
+def corridor_with_a_closet() -> np.ndarray:
+    """A 7 m corridor with a small closet off its near (left) end and a big furnished room at its far
+    (right) end, the bed in that room's far corner: the nearest frontier is the closet's."""
+    layers = np.zeros((16, 240, 400), bool)
+    layers[0, 110:130, 60:200] = True
+    layers[0, 95:110, 60:75] = True
+    layers[0, 40:200, 200:380] = True
+    for y in range(60, 190, 40):
+        for x in range(220, 370, 50):
+            layers[COUCH if (x + y) % 3 else CHAIR, y:y + 10, x:x + 12] = True
+    layers[BED, 170:195, 330:370] = True
+    layers[0] &= ~layers[1:].any(0)
+    return layers
+
+
+BED = 4
+
+
+def test_the_default_guidance_needs_its_likelihood():
+    """The default path (the shipped goal prior, the region gain) takes the robot past the closet
+    towards the room, where the unseen space and the likelihood lie; with the likelihood zeroed it
+    explores as nearest frontier does, closet first, and its path is far longer."""
+    world = navbench.World('closet', corridor_with_a_closet())
+    start = (120, 90)
+    episodes = [navbench.Episode(0, BED, start, float(world.success_field(BED)[start]))]
+    completer = MapCompleter(threads=1, backend='torch')
+    (guided,) = navbench.run_policy('fastmap', [world], episodes, completer)
+    (fbe,) = navbench.run_policy('fbe', [world], episodes)
+    real = completer.complete_labels_many
+
+    def zeroed(maps):
+        results = real(maps)
+        for r in results:
+            r.goal_probability = np.zeros_like(r.goal_probability)
+        return results
+    completer.complete_labels_many = zeroed
+    (blind,) = navbench.run_policy('fastmap', [world], episodes, completer)
+    assert guided.success and blind.success and fbe.success
+    assert guided.travelled < 0.8 * blind.travelled, (guided.travelled, blind.travelled)
+    assert guided.travelled < 0.8 * fbe.travelled
