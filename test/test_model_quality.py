@@ -130,3 +130,10 @@ def test_the_shipped_file_with_a_random_transformer_fails(cases, use_context):
     r = _row(f'random transformer, use_context={use_context}',
              evaluate(model_predictor(broken, True, 'marginal'), cases))
     assert not model_only_checks(r)['goal likelihood lift'], r  # and so it fails the checks above
+    # on the default path (the house-scale prior's likelihood) too: the goal cells it draws fail sSR
+    # (context decoder: 15.6 when written) or goal precision (patch decoder: 42.7), which the shipped
+    # transformer passes there (40.6 and 84.3 / 66.3)
+    d = _row(f'random transformer, use_context={use_context}, default path',
+             evaluate(model_predictor(broken, True), cases))
+    checks = model_only_checks(d)
+    assert not (checks['sSR'] and checks['goal precision 1 m']), d
