@@ -60,3 +60,36 @@ def test_two_episodes_through_the_installed_node(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert '| policy | SR | SPL | DTS m | mean path m | episodes |' in printed
     assert '| node |' in printed and '| fbe |' in printed
+
+
+def home_with_a_near_doorway():
+    """A 16 m hall; 4-5 m from the start a doorway into a 3 x 3 m room with the bed, out of sight
+    from the hall; at the far end a big furnished room, the kind of unseen space the prior likes."""
+    chair, couch, bed = 1, 2, 4
+    layers = np.zeros((16, 260, 560), bool)
+    layers[0, 120:140, 100:420] = True
+    layers[0, 60:120, 180:240] = True
+    layers[0, 118:122, 180:240] = False
+    layers[0, 118:122, 200:220] = True  # the doorway, 1 m wide
+    layers[bed, 65:85, 215:238] = True
+    layers[0, 20:240, 420:550] = True
+    for y in range(40, 230, 45):
+        for x in range(440, 540, 40):
+            layers[couch if (x + y) % 3 else chair, y:y + 10, x:x + 12] = True
+    layers[0] &= ~layers[1:].any(0)
+    return navbench.World('doorway', layers), bed
+
+
+@pytest.mark.timeout(300)
+def test_the_installed_node_takes_the_near_doorway_before_the_far_room():
+    """The goal 4 m away behind a doorway, a far room the prior likes: the robot driven to the
+    installed node's goal pose finds the goal within nearest frontier's path + 20%."""
+    world, bed = home_with_a_near_doorway()
+    start = (130, 145)
+    episodes = [navbench.Episode(0, bed, start, float(world.success_field(bed)[start]))]
+    (fbe,) = navbench.run_policy('fbe', [world], episodes)
+    agents, stats, _ = node_navbench.run_with_node({'threads': '1', 'backend': 'torch'}, [world], episodes,
+                                                   navbench.SENSE_M, 60.0, False)
+    (guided,) = agents
+    assert fbe.success and guided.success, stats
+    assert guided.travelled <= 1.2 * fbe.travelled, (guided.travelled, fbe.travelled)
