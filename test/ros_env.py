@@ -6,7 +6,8 @@ A domain is claimed with an exclusive flock on a file named after it in LOCK_DIR
 on one host never share a domain, whatever their process ids. The run's own domain is held until the
 process ends (the kernel drops it then, also after a crash); a domain a test claims for its child
 processes is released once the test has run (released_after(): conftest wraps each test's call in
-it), when its children have exited, so a run holds a few domains at a time, not one per test.
+it), when its children have exited, so a run holds a few domains at a time, not one per test. A run
+never claims a domain twice (a node an earlier test left may be on it): other runs reuse them.
 
 Every ROS name the run creates carries a per-run prefix as well, so that two runs that did end up on
 one domain (in containers with a /tmp, and so domain locks, of their own) still do not talk to each
@@ -33,6 +34,9 @@ PACKAGE_VARIABLES = ('FASTMAP_BACKEND', 'FASTMAP_CACHE')  # set by environment()
 NAMESPACE_VARIABLE = 'FASTMAP_TEST_NS'  # the run's ROS namespace, set by environment()
 _held = {}  # domain -> open lock file
 _scopes = []  # lists of the domains claimed inside each released_after(), innermost last
+# domains this process claimed before: never claimed again by it, since a node an earlier test left
+# running (in this run's namespace) may still be on one; another run may take them once released
+_used = set()
 
 
 def new_namespace() -> str:
@@ -74,7 +78,7 @@ def claim_domain(avoid=()) -> int:
     start = os.getpid() % len(DOMAINS)  # runs started together try different domains first
     for k in range(len(DOMAINS)):
         domain = DOMAINS[(start + k) % len(DOMAINS)]
-        if domain in _held or domain in avoid:
+        if domain in _held or domain in _used or domain in avoid:
             continue
         f = open(os.path.join(LOCK_DIR, f'{domain}.lock'), 'a')
         try:
@@ -83,6 +87,7 @@ def claim_domain(avoid=()) -> int:
             f.close()
             continue
         _held[domain] = f
+        _used.add(domain)
         if _scopes:
             _scopes[-1].append(domain)
         return domain
