@@ -111,7 +111,7 @@ def _plans(policy, agents, completer, weights, context):
             labels[box] = r.labels
             likelihood[box] = r.goal_probability
             out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, weights, a.target,
-                                 a.stood, a.spent, a.refuted))
+                                 a.stood, a.spent + a.blocked, a.refuted))
         return out
     out = []
     for a in agents:
@@ -124,8 +124,8 @@ def _plans(policy, agents, completer, weights, context):
             likelihood = a.world.goal_cells(a.episode.goal).astype(np.float32)
             observed = a.observed
         # every policy drops a seen goal it reached without success (a false positive of its perception)
-        # and, as explore_lite blacklists frontiers, a frontier pose it reached (spent)
-        out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w, spent=a.spent,
+        # and, as explore_lite blacklists frontiers, a pose a plan did not move it towards (blocked)
+        out.append(plan_goal(observed, labels, likelihood, (a.episode.goal,), RES, a.pos, w, spent=a.blocked,
                              refuted=a.refuted))
     return out
 
@@ -171,6 +171,8 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
             a.seen_target = (plan.pose.row, plan.pose.col) if plan.pose is not None and plan.goal_seen else None
             moved = a.move_to((plan.pose.row, plan.pose.col)) if plan.pose is not None else 0.0
             a.stuck = a.stuck + 1 if moved == 0.0 else 0
+            if moved == 0.0 and plan.pose is not None and not plan.goal_seen:
+                a.blocked.append((plan.pose.row, plan.pose.col))
             if plan.pose is None or a.stuck >= MAX_STUCK and not a.done:
                 a.done = True  # nowhere to go, or stuck (the plans that follow a pose it stands at are spent)
             if a.done and progress is not None:
