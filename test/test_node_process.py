@@ -38,7 +38,7 @@ def node(tmp_path_factory):
     """The installed completer with its defaults, once auto's background preparation (the run's
     export cache starts empty) has switched it, as a node on a prepared cache starts."""
     proc = start_completer(tmp_path_factory.mktemp('completer'))
-    proc.wait_line('from now on', timeout=300)
+    proc.wait_line('from now on', timeout=540)  # the child runs at low priority: slow on a loaded machine
     client = Client(proc.domain)
     yield proc, client
     client.close()

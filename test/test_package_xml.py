@@ -20,7 +20,8 @@ PYTHON_KEYS = {'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'torch': 'pyt
                'pytest_timeout': 'python3-pytest-timeout', 'hypothesis': 'python3-hypothesis',
                'flake8': 'python3-flake8'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'nav_msgs', 'diagnostic_msgs', 'geometry_msgs', 'sensor_msgs',
-                'builtin_interfaces', 'rcl_interfaces', 'lifecycle_msgs', 'ament_index_python'}
+                'builtin_interfaces', 'rcl_interfaces', 'lifecycle_msgs', 'ament_index_python',
+                'tf2_ros'}  # tf2_ros: imported where it can be (a ROS install), the robot pose through tf
 PIP_NAMES = {'PyYAML': 'yaml', 'pillow': 'PIL', 'pytest-timeout': 'pytest_timeout'}  # pip name -> module
 NOT_DEPENDENCIES = {'rmw_fastrtps_cpp'}  # the RMW implementation: the robot's choice, not a package's
 APACHE_2_0_SHA256 = 'cfc7749b96f63bd31c3c42b5c471bf756814053e847c10f3eb003417bc523d30'  # apache.org's text
