@@ -38,6 +38,23 @@ except ImportError:  # the hypothesis tests skip themselves
     pass
 
 
+# the time-limit tier of the modules that start child processes, ROS nodes, exports or training runs
+# (pytest.ini's limit is the unit tests'); a test's own timeout mark wins
+PROCESS_TIMEOUT_S = 600
+PROCESS_MODULES = {
+    'test_backends', 'test_bag_complete', 'test_completer_node', 'test_defaults_agree', 'test_flake8',
+    'test_goal_pose_node', 'test_homes', 'test_house_completion', 'test_model_quality', 'test_navbench',
+    'test_node_navbench', 'test_node_occupancy_input', 'test_node_process', 'test_node_ros_stack',
+    'test_predict_cli', 'test_prior_onnx', 'test_prior_train', 'test_robustness', 'test_train_cli',
+    'test_train_distributed', 'test_likelihood_auc', 'test_vq_tokenizer', 'test_isolation'}
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if item.module.__name__.rpartition('.')[2] in PROCESS_MODULES and item.get_closest_marker('timeout') is None:
+            item.add_marker(pytest.mark.timeout(PROCESS_TIMEOUT_S))
+
+
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_call(item):
     """The ROS domains the test claims for its children are given back once it has run."""

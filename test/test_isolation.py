@@ -68,3 +68,10 @@ def test_a_domain_claimed_for_a_child_is_released_after_the_test():
         assert subprocess.run([sys.executable, '-c', probe, lock]).returncode == 3
     assert domain not in ros_env._held
     assert subprocess.run([sys.executable, '-c', probe, lock]).returncode == 0
+
+
+def test_time_limits_are_tiered(request):
+    """pytest.ini's limit is the unit tests'; the modules that start processes get the process tier."""
+    assert request.config.getini('timeout') == '120'
+    assert request.node.get_closest_marker('timeout').args == (conftest.PROCESS_TIMEOUT_S,)
+    assert all(os.path.exists(os.path.join(os.path.dirname(__file__), f'{m}.py')) for m in conftest.PROCESS_MODULES)
