@@ -7,6 +7,7 @@ of the floor's navigable cells, with a row for all states below 60%.
 
     .venv/bin/python scripts/likelihood_auc.py --dataset gibson --split val --episodes 60
     .venv/bin/python scripts/likelihood_auc.py --dataset procthor --split val --episodes 40
+    .venv/bin/python scripts/likelihood_auc.py --dataset gibson --split val --episodes 20 --noise medium
 
 Columns (--columns): `shipped`: the goal likelihood the installed node publishes with its defaults
 (MapCompleter, before rounding to percent); `marginal`, `fused`: MapCompleter with that
@@ -43,14 +44,21 @@ MIN_GOAL_CELLS = 10
 
 def states(agent, every_m: float):
     """(observed mask, position) at the start of an episode's path and every every_m metres on it."""
-    replay = navbench.Agent(agent.world, agent.episode)
-    out, since = [(replay.observed.copy(), replay.pos)], 0.0
+    return [(obs, pos) for obs, pos, _ in perceived_states(agent, every_m)]
+
+
+def perceived_states(agent, every_m: float):
+    """states() with the label grid the robot has at each (its perception noise, agent.perceived, and
+    the drift of each cell by the state it was first seen at; the true labels where perfect)."""
+    replay = navbench.Agent(agent.world, agent.episode, perceived=agent.perceived)
+    out, since = [(replay.observed.copy(), replay.pos, replay.partial_labels())], 0.0
     for a, b in zip(agent.path, agent.path[1:]):
         since += navbench.RES * (navbench.SQRT2 if a[0] != b[0] and a[1] != b[1] else 1.0)
         replay.pos = b
         replay.observe()
         if since >= every_m and not replay.success:
-            out.append((replay.observed.copy(), b))
+            out.append((replay.observed.copy(), b, replay.partial_labels()))
+            replay.plans += 1  # what it sees from here on was first seen at the next state
             since = 0.0
     return out
 
@@ -73,11 +81,14 @@ def _info(shape):
 
 
 def score_states(todo, columns, completers, cooc):
-    """todo: [(world, observed, goal)] -> {column: [AUC or None]} in order."""
+    """todo: [(world, observed, goal, the robot's label grid or None: the truth on observed)] ->
+    {column: [AUC or None]} in order."""
     out = {c: [] for c in columns}
+    todo = [t if len(t) == 4 else (*t, None) for t in todo]
     for k in range(0, len(todo), BATCH):
-        chunk = todo[k:k + BATCH]
-        labels = [np.where(obs, w.labels, -1).astype(np.int8) for w, obs, _ in chunk]
+        chunk = [t[:3] for t in todo[k:k + BATCH]]
+        labels = [np.where(obs, w.labels, -1).astype(np.int8) if seen is None else seen
+                  for w, obs, _, seen in todo[k:k + BATCH]]
         scores = {}
         for name in ('shipped', 'marginal', 'fused'):
             if name in columns:
@@ -123,6 +134,9 @@ def main(argv=None):
     ap.add_argument('--every-m', type=float, default=navbench.REPLAN_M)
     ap.add_argument('--categories', choices=('episode', 'all'), default='all')
     ap.add_argument('--columns', default=','.join(COLUMNS))
+    ap.add_argument('--noise', choices=navbench.NOISE_LEVELS, default='clean',
+                    help="the robot's perception noise (navbench --noise): its paths and the maps scored; the "
+                         'AUC is against the true goal cells')
     ap.add_argument('--model', default=None, help='model .safetensors (default: the shipped one)')
     ap.add_argument('--threads', type=int, default=2)
     args = ap.parse_args(argv)
@@ -138,19 +152,20 @@ def main(argv=None):
     if 'prior' in columns and shipped.model.prior is None:
         ap.error(f'--columns prior: model {args.model or "shipped"} has no goal prior')
     agents = navbench.run_policy(args.policy, worlds, episodes, completers['shipped'] if args.policy == 'fastmap'
-                                 else None)
+                                 else None, noise=args.noise, seed=args.seed)
     todo, shares = [], []
     for a in agents:
         goals = [a.episode.goal] if args.categories == 'episode' else \
             [g for g in range(1, 16) if a.world.goal_cells(g).sum() >= MIN_GOAL_CELLS]
-        for obs, _ in states(a, args.every_m):
+        for obs, _, seen in perceived_states(a, args.every_m):
             share = float(obs[a.world.navigable].mean())
             for g in goals:
-                todo.append((a.world, obs, g))
+                todo.append((a.world, obs, g, seen))
                 shares.append(share)
     cooc = cooccurrence_prior(args.dataset) if 'cooccurrence' in columns else None
     rows = score_states(todo, columns, completers, cooc)
-    print(f'{args.dataset} {args.split}: {len(agents)} episodes ({args.policy} paths), {len(todo)} goal-states '
+    print(f'{args.dataset} {args.split}, noise {args.noise}: {len(agents)} episodes ({args.policy} paths), '
+          f'{len(todo)} goal-states '
           f'({args.categories} categories), model {args.model or "shipped"}')
     print(table(rows, shares, columns))
     return 0

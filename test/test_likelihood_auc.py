@@ -38,3 +38,20 @@ def test_states_replay_the_path_every_two_metres():
         final.pos = cell
         final.observe()
     assert (final.observed >= states[-1][0]).all()
+
+
+def test_noisy_states_carry_the_robots_own_labels():
+    """--noise: each state's label grid is what the robot perceived (here a false chair on the floor),
+    unknown where it has not seen; without noise, the truth on the observed cells."""
+    from test_navbench import FalseChair
+    world = navbench.World('dead_end', dead_end_corridor())
+    start = (30, 100)
+    episode = navbench.Episode(0, CHAIR, start, float(world.success_field(CHAIR)[start]))
+    agent = navbench.run_policy('fbe', [world], [episode])[0]
+    clean = likelihood_auc.perceived_states(agent, 2.0)
+    assert all((seen == np.where(obs, world.labels, -1)).all() for obs, _, seen in clean)
+    agent.perceived = FalseChair(world)
+    noisy = likelihood_auc.perceived_states(agent, 2.0)
+    assert [pos for _, pos, _ in noisy] == [pos for _, pos, _ in clean]
+    assert any(((seen == 1 + CHAIR) & (world.labels == 1)).any() for _, _, seen in noisy)
+    assert all((seen[~obs] == -1).all() for obs, _, seen in noisy)
