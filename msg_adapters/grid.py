@@ -87,6 +87,12 @@ class GridInfo:
     def num_cells(self):
         return self.width * self.height
 
+    @property
+    def yaw(self):
+        """The origin's rotation about z (radians): the grid's +column axis against the frame's +x."""
+        _, _, _, qx, qy, qz, qw = self.origin
+        return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+
     def same_geometry(self, other):
         """True when both grids cover the same cells in the same frame (stamps may differ)."""
         return (self.width, self.height, self.resolution, self.origin, self.frame_id) == (

@@ -60,14 +60,16 @@ def stack_layer_grids(msgs, num_layers=16, max_cells=None, names=None):
         if info.stamp != first.stamp:
             raise LayerMismatchError(
                 f'{name}: header.stamp {info.stamp} differs from {names[0]}\'s {first.stamp}')
-    values = []
+    probs, known = [], []
     for name, msg, info in zip(names, msgs, infos):
         try:
-            values.append(grid_values(msg, info))
-            if values[-1].size and (values[-1].min() < UNKNOWN_PERCENT or values[-1].max() > 100):
-                raise LabelRangeError(f'data: percent values must be in {UNKNOWN_PERCENT}..100, '
-                                      f'got {values[-1].min()}..{values[-1].max()}')
+            values = grid_values(msg, info)
         except MapFormatError as e:
-            raise type(e)(e.args[0] if str(e).startswith(name) else f'{name}: {e}') from None
-    probs, known = percent_to_probs(np.stack(values))
-    return probs, known.all(axis=0), first
+            raise type(e)(f'{name}: {e}') from None
+        try:
+            p, k = percent_to_probs(values)
+        except LabelRangeError as e:
+            raise LabelRangeError(f'{name}: data: {e}') from None
+        probs.append(p)
+        known.append(k)
+    return np.stack(probs), np.stack(known).all(axis=0), first

@@ -17,6 +17,7 @@ import numpy as np
 from msg_adapters.errors import GeometryError, LabelRangeError, LayerMismatchError, MapFormatError
 from msg_adapters.grid import grid_info, grid_values
 from msg_adapters.labels import EMPTY, FLOOR_LAYER, layers_to_labels, UNKNOWN
+from msg_adapters.layer_grids import percent_to_probs
 
 FLOOR_LABEL = 1 + FLOOR_LAYER
 OCCUPIED_VALUES = (0, 100)  # what an occupancy grid holds besides -1 (a label grid holds 1.. too)
@@ -47,11 +48,6 @@ def occupancy_labels(values, free_thresh: float = 0.25, occupied_thresh: float =
     return labels
 
 
-def _yaw(origin) -> float:
-    qx, qy, qz, qw = origin[3:]
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
 def resample(values, source, target, fill=UNKNOWN):
     """values (source.shape) on the cells of target (GridInfo, the same frame): each target cell takes
     the source cell under its centre (nearest neighbour; the origins' yaws are honoured), fill where
@@ -59,7 +55,7 @@ def resample(values, source, target, fill=UNKNOWN):
     if source.same_geometry(target):
         return np.asarray(values)
     rows, cols = np.mgrid[0:target.height, 0:target.width].astype(np.float64)
-    a, b = _yaw(target.origin), _yaw(source.origin)
+    a, b = target.yaw, source.yaw
     gx, gy = (cols + 0.5) * target.resolution, (rows + 0.5) * target.resolution
     x = target.origin[0] + math.cos(a) * gx - math.sin(a) * gy - source.origin[0]
     y = target.origin[1] + math.sin(a) * gx + math.cos(a) * gy - source.origin[1]
@@ -104,12 +100,13 @@ def occupancy_to_labels(grid_msg, layer_msgs: dict, num_layers: int = 16, *, fre
                 raise GeometryError(f'header.frame_id {layer_info.frame_id!r} differs from the map\'s '
                                     f'{info.frame_id!r} (no tf: publish the layers in the map frame)')
             values = grid_values(msg, layer_info)
-            if values.size and (values.min() < -1 or values.max() > 100):
-                raise LabelRangeError(f'data: percent values must be in -1..100, got '
-                                      f'{values.min()}..{values.max()}')
+            try:
+                layer, _ = percent_to_probs(values)  # unknown cells: 0
+            except LabelRangeError as e:
+                raise LabelRangeError(f'data: {e}') from None
         except MapFormatError as e:
             raise _named(name, e) from None
-        probs[index] = np.maximum(resample(values, layer_info, info), 0) / np.float32(100)
+        probs[index] = resample(layer, layer_info, info, fill=0.0)
     seen = layers_to_labels(probs, threshold=threshold)  # 0 none, 1 floor, 2.. the winning object
     objects = seen > FLOOR_LABEL
     labels[objects] = seen[objects]

@@ -394,14 +394,9 @@ def pose_is_news(sent, goals, state: str, xy, robot_xy, min_change_m: float) -> 
     return arrived and moved > 1e-3
 
 
-def _origin_yaw(origin) -> float:
-    _, _, _, qx, qy, qz, qw = origin
-    return math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-
-
 def cell_to_world(info, row, col, yaw: float = 0.0) -> tuple:
     """A cell's centre and a grid heading -> (x, y, yaw) in the grid's frame (msg_adapters.GridInfo)."""
-    a = _origin_yaw(info.origin)
+    a = info.yaw
     gx, gy = (col + 0.5) * info.resolution, (row + 0.5) * info.resolution
     x = info.origin[0] + math.cos(a) * gx - math.sin(a) * gy
     y = info.origin[1] + math.sin(a) * gx + math.cos(a) * gy
@@ -410,7 +405,7 @@ def cell_to_world(info, row, col, yaw: float = 0.0) -> tuple:
 
 def world_to_cell(info, x: float, y: float) -> tuple:
     """(x, y) in the grid's frame -> (row, col) as floats (cell centres at whole numbers)."""
-    a = _origin_yaw(info.origin)
+    a = info.yaw
     dx, dy = x - info.origin[0], y - info.origin[1]
     gx = math.cos(a) * dx + math.sin(a) * dy
     gy = -math.sin(a) * dx + math.cos(a) * dy
