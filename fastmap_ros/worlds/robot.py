@@ -131,9 +131,10 @@ class Agent:
         # a ray sees every cell up to and including the first that stops it
         stopped_before = np.cumsum(~through, axis=1) - ~through
         seen = inside & (stopped_before == 0)
-        self.observed[cy[seen], cx[seen]] = True
-        self.observed[self.pos] = True
-        self.first_seen[self.observed & (self.first_seen < 0)] = self.plans
+        ys, xs = np.append(cy[seen], self.pos[0]), np.append(cx[seen], self.pos[1])
+        self.observed[ys, xs] = True
+        fresh = self.first_seen[ys, xs] < 0  # only the cells in view: this runs at every step
+        self.first_seen[ys[fresh], xs[fresh]] = self.plans
         if self.episode.goal is not None and self.world.success_region(self.episode.goal)[self.pos]:
             self.done = self.success = True
 
