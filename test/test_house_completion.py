@@ -97,3 +97,44 @@ def test_the_start_is_nearest_fill_with_the_goal_layers_from_the_windows():
     window[5] = 0.9  # the windows draw layer 5 (a goal) everywhere
     start = starting_point(window, labels, observed, goals=(5,))
     assert (start[2] == 1.0).all() and (start[5] == 0.9).all() and start[4].max() == 0.0
+
+
+def test_nearest_shares_copy_the_nearest_observed_cell():
+    """The fusion head's nearest fill at 20 cm: each cell takes the layer shares of the nearest cell
+    with anything observed, as shares of what was observed there."""
+    from fastmap_ros.model.goal_prior import nearest_shares, prior_features
+    labels = np.full((4, 16), -1, np.int8)  # 1 x 4 prior cells
+    labels[:2, :4] = 3  # half of prior cell 0 seen, all of it layer 2
+    labels[:, 12:] = 1  # prior cell 3 all floor
+    x = prior_features(labels)
+    near = nearest_shares(x)
+    assert near.shape == (16, 1, 4)
+    assert near[2, 0].tolist() == [1.0, 1.0, 0.0, 0.0] and near[0, 0].tolist() == [0.0, 0.0, 1.0, 1.0]
+    assert not nearest_shares(np.zeros_like(x)).any()
+
+
+def test_a_new_fusion_head_leaves_the_house_logits_as_they_are(model):
+    """A fusion head (model/goal_prior.py) on the shipped house completion starts at zero: the same
+    logits from the longer input (features_for adds nearest fill's shares); then it moves them."""
+    import torch
+    from fastmap_ros.model.goal_prior import features_for
+    from fastmap_ros.model.house_completion import build_house_completion, house_completion_config
+    fused = build_house_completion(house_completion_config(fusion_width=8).to_dict())
+    missing, unexpected = fused.load_state_dict(model.house.state_dict(), strict=False)
+    assert not unexpected and all(k.startswith('fusion.') for k in missing) and missing
+    fused.eval()
+    labels = cases_labels()
+    x = features_for(fused, labels)
+    assert x.shape[0] == fused.input_channels == features_for(model.house, labels).shape[0] + 16
+    with torch.no_grad():
+        a = model.house(torch.from_numpy(features_for(model.house, labels)[None]))
+        b = fused(torch.from_numpy(x[None]))
+        assert torch.equal(a, b)
+        fused.fusion[-1].bias.fill_(1.0)
+        assert torch.allclose(fused(torch.from_numpy(x[None])), a + 1.0)
+
+
+def cases_labels():
+    layers, rooms = synthetic_home(7, 160, 200)
+    masks, _ = explore_home(layers, rooms, seed=7, steps=2, coverage=0.5)
+    return np.where(masks[0], World('h', layers).labels, -1).astype(np.int8)

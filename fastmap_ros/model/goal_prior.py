@@ -32,6 +32,10 @@ class GoalPriorConfig:
     categories: int = 15  # goal categories (layers 1..15)
     widths: tuple = (16, 32, 64, 96, 128)  # channels per U-Net level; 4 halvings: 20 cm .. 3.2 m cells
     global_context: bool = True  # the bottleneck's mean over the home joins every bottleneck cell
+    # >0: a fusion head of this width after the U-Net (the house completion's): from the U-Net's
+    # logits, its input and nearest fill of the observed shares (categories more input channels),
+    # a correction to the logits; 0: none
+    fusion_width: int = 0
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -64,12 +68,24 @@ class GoalPrior(nn.Module):
         self.mix = nn.Conv2d(2 * w[-1], w[-1], 1) if cfg.global_context else None
         self.up = nn.ModuleList([_block(w[i + 1] + w[i], w[i]) for i in range(len(w) - 1)])
         self.head = nn.Conv2d(w[0], cfg.categories, 1)
+        self.fusion = _fusion_head(cfg) if cfg.fusion_width else None
 
     @property
     def multiple(self) -> int:
         return 2 ** (len(self.cfg.widths) - 1)
 
+    @property
+    def input_channels(self) -> int:
+        """Channels of the module's input: the U-Net's, and nearest fill's with a fusion head."""
+        return self.cfg.in_channels + (self.cfg.categories if self.fusion is not None else 0)
+
     def forward(self, x):
+        logits = self.unet(x[:, :self.cfg.in_channels])
+        if self.fusion is None:
+            return logits
+        return logits + self.fusion(torch.cat([logits, x], 1))
+
+    def unet(self, x):
         h, w = x.shape[-2:]
         m = self.multiple
         x = F.pad(x, (0, (-w) % m, 0, (-h) % m))
@@ -83,6 +99,17 @@ class GoalPrior(nn.Module):
             x = F.interpolate(x, size=skips[i].shape[-2:], mode='nearest')
             x = self.up[i](torch.cat([x, skips[i]], 1))
         return self.head(x)[..., :h, :w]
+
+
+def _fusion_head(cfg: GoalPriorConfig) -> nn.Sequential:
+    """3 x 3, 3 x 3, 1 x 1 convolutions; the last one zero so that a new head leaves the U-Net's
+    logits as they are."""
+    cin, fw = cfg.categories + cfg.in_channels + cfg.categories, cfg.fusion_width
+    head = nn.Sequential(nn.Conv2d(cin, fw, 3, padding=1), nn.SiLU(), nn.Conv2d(fw, fw, 3, padding=1), nn.SiLU(),
+                         nn.Conv2d(fw, cfg.categories, 1))
+    nn.init.zeros_(head[-1].weight)
+    nn.init.zeros_(head[-1].bias)
+    return head
 
 
 def prior_shape(shape) -> tuple:
@@ -136,9 +163,26 @@ def prior_features(labels: np.ndarray, num_layers: int = 16, distances: bool = F
     return np.stack(feats).astype(np.float32)
 
 
+def nearest_shares(features: np.ndarray, num_layers: int = 16) -> np.ndarray:
+    """float32 (num_layers, h, w): nearest fill at prior cells: every cell takes the layer shares of the
+    nearest cell with anything observed, as shares of what was observed there (zeros where nothing
+    is observed). From prior_features' first 1 + num_layers channels."""
+    from scipy import ndimage
+    observed = features[0] > 0
+    out = np.zeros((num_layers,) + features.shape[1:], np.float32)
+    if not observed.any():
+        return out
+    _, (iy, ix) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    shares = features[1:1 + num_layers] / np.maximum(features[:1], 1e-6)
+    return np.ascontiguousarray(shares[:, iy, ix], np.float32)
+
+
 def features_for(module: 'GoalPrior', labels: np.ndarray) -> np.ndarray:
     """The input `module` takes for a model-resolution label grid."""
-    return prior_features(labels, distances=module.cfg.distance_features)
+    x = prior_features(labels, distances=module.cfg.distance_features)
+    if module.cfg.fusion_width:
+        x = np.concatenate([x, nearest_shares(x, module.cfg.categories)])
+    return x
 
 
 def prior_targets(true_labels: np.ndarray, categories: int = 15, resolution: float = 0.05) -> np.ndarray:

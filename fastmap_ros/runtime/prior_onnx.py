@@ -16,7 +16,7 @@ MAX_CELLS = 8192  # the largest prior grid side the graph takes (1.6 km at 20 cm
 def export_prior(module, path: str, meta: dict = None):
     """Export the U-Net (eval mode, fp32) to path (a temporary file renamed onto it)."""
     import torch
-    example = torch.zeros(1, module.cfg.in_channels, 56, 56)
+    example = torch.zeros(1, module.input_channels, 56, 56)
     h, w = torch.export.Dim('h', min=1, max=MAX_CELLS), torch.export.Dim('w', min=1, max=MAX_CELLS)
     with quiet(), torch.no_grad():
         program = torch.onnx.export(module.eval(), (example,), dynamo=True, dynamic_shapes={'x': {2: h, 3: w}},

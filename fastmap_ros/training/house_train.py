@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from msg_adapters import labels_to_layers, layers_to_labels
 
-from fastmap_ros.model.goal_prior import prior_features
+from fastmap_ros.model.goal_prior import features_for, nearest_shares, prior_features
 from fastmap_ros.model.house_completion import (build_house_completion, house_completion_config,
                                                 layer_shares, upsample_probabilities)
 from fastmap_ros.runtime.nearest import nearest_fill
@@ -54,14 +54,18 @@ class HouseTrainConfig:
     val_states: int = 60  # val states per dataset (evenly spaced), for the curve
     val_noise: tuple = ('clean', 'medium')
     seed: int = 0
+    # >0: train only a fusion head of this width (model/goal_prior.py) on the --init model's house
+    # completion, which stays as it is
+    fusion_width: int = 0
 
 
 class NoisyStates:
     """A StateSet whose states are seen through perception noise: each floor's PerceivedFloor per
     (level, seed) made once, and each state's trajectory so far (for drift)."""
 
-    def __init__(self, states: StateSet):
+    def __init__(self, states: StateSet, fusion: bool = False):
         self.s = states
+        self.fusion = fusion  # nearest fill's shares join the input (a fusion head's)
         self.starts = [trajectory_starts(obs) for obs in states.observed]
         self._perceived = {}
 
@@ -83,8 +87,13 @@ class NoisyStates:
         """(features (C, h, w), targets (16, h, w), loss weights (h, w)) of state j."""
         k, _ = self.s.index[j]
         labels, _ = self.labels(j, noise, seed)
-        x = prior_features(labels, distances=self.s.distances)
+        x = with_nearest(prior_features(labels, distances=self.s.distances), self.fusion)
         return x, self.s.targets[k], (x[0] < 0.5).astype(np.float32)
+
+
+def with_nearest(x: np.ndarray, fusion: bool) -> np.ndarray:
+    """The features x with nearest fill's layer shares after them where a fusion head takes them."""
+    return np.concatenate([x, nearest_shares(x)]) if fusion else x
 
 
 def batch(sets, rng, tc: HouseTrainConfig):
@@ -94,6 +103,7 @@ def batch(sets, rng, tc: HouseTrainConfig):
         s = sets[b % len(sets)]
         if tc.window_share > 0 and rng.random() < tc.window_share:
             x, y, m = s.s.window_inputs(rng, float(rng.uniform(*tc.window_ratio)))
+            x = with_nearest(x, s.fusion)
         else:
             p = np.where(s.s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
             j = int(rng.choice(len(s), p=p / p.sum()))
@@ -115,7 +125,7 @@ def loss_fn(logits, target, weight):
 @torch.no_grad()
 def house_probabilities(module, labels: np.ndarray) -> np.ndarray:
     """float32 (16, H, W): the network's layer probabilities at 5 cm for a 5 cm label grid."""
-    x = torch.from_numpy(prior_features(labels, distances=module.cfg.distance_features)[None])
+    x = torch.from_numpy(features_for(module, labels)[None])
     return upsample_probabilities(module(x), labels.shape)
 
 
@@ -158,22 +168,35 @@ def _brief(summary: dict) -> dict:
 
 
 def train_house(run_dir: str, log, steps_iter, save_state, load_state, tc: HouseTrainConfig = HouseTrainConfig(),
-                states_dir: str = STATES):
-    """-> the path of the last snapshot. Resumes from RUN_DIR/house_state.pt."""
-    from fastmap_ros.model.checkpoint import write_model_file
-    cfg = house_completion_config()
-    sets = [NoisyStates(StateSet(d, 'prior_train', states_dir, cfg.distance_features, layer_shares))
+                states_dir: str = STATES, init: str = None):
+    """-> the path of the last snapshot. Resumes from RUN_DIR/house_state.pt. With tc.fusion_width,
+    the U-Net is the house completion of the model file `init`, frozen, and only the head learns."""
+    from fastmap_ros.model.checkpoint import load_house_completion, read_metadata, write_model_file
+    import json
+    fusion = tc.fusion_width > 0
+    cfg = house_completion_config(fusion_width=tc.fusion_width)
+    sets = [NoisyStates(StateSet(d, 'prior_train', states_dir, cfg.distance_features, layer_shares), fusion)
             for d in ('gibson', 'procthor')]
     train_sets = [s for s in sets if len(s)]
     if not train_sets:
         raise SystemExit(f'no exploration states under {states_dir}: run python -m fastmap_ros states first')
-    val_sets = {d: NoisyStates(StateSet(d, 'val', states_dir, cfg.distance_features, layer_shares))
+    val_sets = {d: NoisyStates(StateSet(d, 'val', states_dir, cfg.distance_features, layer_shares), fusion)
                 for d in ('gibson', 'procthor')}
     print('train states: ' + ', '.join(f'{len(s)} on {len(s.s.worlds)} floors' for s in train_sets)
           + '; val states: ' + ', '.join(f'{d} {len(s)}' for d, s in val_sets.items()))
     torch.manual_seed(tc.seed)
     module = build_house_completion(cfg.to_dict())
-    opt = torch.optim.AdamW(module.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+    params = list(module.parameters())
+    if fusion:
+        base = load_house_completion(init, json.loads(read_metadata(init)['config'])) if init else None
+        if base is None:
+            raise SystemExit('a fusion head needs --init MODEL with a house completion')
+        missing, _ = module.load_state_dict(base.state_dict(), strict=False)
+        assert all(k.startswith('fusion.') for k in missing), missing
+        for name, p in module.named_parameters():
+            p.requires_grad_(name.startswith('fusion.'))
+        params = list(module.fusion.parameters())
+    opt = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
     state_path = os.path.join(run_dir, 'house_state.pt')
     start, _ = load_state(state_path, {'house': module}, opt)
     rng = np.random.default_rng([tc.seed, start])

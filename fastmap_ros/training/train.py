@@ -344,6 +344,9 @@ def main(argv=None):
                          'house: the house-scale completion, likewise')
     ap.add_argument('--steps', type=int, default=None,
                     help='--stage prior, house: training steps (default: its config)')
+    ap.add_argument('--fusion-width', type=int, default=0,
+                    help="--stage house: train only a fusion head of this width on --init's house completion "
+                         '(model/goal_prior.py); 0: the house completion itself')
     ap.add_argument('--prior-option', action='append', default=[], metavar='KEY=VALUE',
                     help='--stage prior: a PriorTrainConfig field (training/prior_train.py), e.g. window_share=0.3')
     ap.add_argument('--threads', type=int, default=None, help='torch threads (default: all cores)')
@@ -504,8 +507,9 @@ def _train_house(args, t0):
     from fastmap_ros.training.house_train import HouseTrainConfig, train_house
     if not args.init:
         raise SystemExit('--stage house needs --init MODEL (the model file the completion is added to)')
-    tc = HouseTrainConfig(**({'steps': args.steps} if args.steps else {}))
-    snapshot = train_house(args.run_dir, _log, _steps, _save_state, _load_state, tc)
+    tc = HouseTrainConfig(**({'steps': args.steps} if args.steps else {}),
+                          **({'fusion_width': args.fusion_width} if args.fusion_width else {}))
+    snapshot = train_house(args.run_dir, _log, _steps, _save_state, _load_state, tc, init=args.init)
     best = int(snapshot.rsplit('step', 1)[1].split('.')[0]) if snapshot else tc.steps
     snapshot = os.path.join(args.run_dir, f'house_step{best}.safetensors')
     house_cfg = json.loads(read_metadata(snapshot)['config'])
