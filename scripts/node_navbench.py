@@ -315,6 +315,8 @@ def run_node(client, layer_names, worlds, episodes, sense_m, compare=None, noise
             if compare is not None and answer.status:
                 matches.append(_match(agent, answer, *compare))
             state = (answer.status or {}).get('state')
+            if state == 'exploring' and answer.cell is not None and answer.cell == tuple(agent.pos):
+                agent.own_cell_poses += 1
             agent.target = answer.cell if state == 'exploring' else None
             agent.seen_target = answer.cell if state == 'seen' else None
             agent.plans += 1
@@ -425,6 +427,8 @@ def main(argv=None, worlds=None):
     if shown:
         print('node parameters in use: ' + ' '.join(f'{k}={v}' for k, v in shown.items()))
     print(navbench.table(results))
+    print("exploring poses on the agent's own cell: " + ', '.join(f"{p} {m['own_cell_poses']}"
+                                                                  for p, m in results.items()))
     if stats:
         print(f"node decisions: {stats['decisions']}, answers {stats['answers']}; episode ends "
               f"{stats['ends']}; robot pose in goal_status {stats['robot_pose']}")

@@ -49,6 +49,7 @@ def test_table_lists_every_policy_with_habitat_metrics(run):
     assert [line.split('|')[1].strip() for line in lines[2:]] == list(navbench.POLICIES)
     for m in results.values():
         assert m['episodes'] == 2 and 0 <= m['SR'] <= 100 and 0 <= m['SPL'] <= m['SR'] and m['DTS'] >= 0
+    assert results['fastmap']['own_cell_poses'] == 0  # never sent to where it stands
     for agents in runs.values():
         for a in agents:  # every step is to a neighbouring navigable cell, within the budget
             steps = np.abs(np.diff(np.array(a.path), axis=0)).max(1)

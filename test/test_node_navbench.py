@@ -93,3 +93,4 @@ def test_the_installed_node_takes_the_near_doorway_before_the_far_room():
     (guided,) = agents
     assert fbe.success and guided.success, stats
     assert guided.travelled <= 1.2 * fbe.travelled, (guided.travelled, fbe.travelled)
+    assert guided.own_cell_poses == 0  # the node never sent it to where it stood

@@ -169,6 +169,8 @@ def run_policy(policy, worlds, episodes, completer=None, weights=ScoreWeights(),
             a.plans += 1
             a.target = (plan.pose.row, plan.pose.col) if plan.pose is not None and not plan.goal_seen else None
             a.seen_target = (plan.pose.row, plan.pose.col) if plan.pose is not None and plan.goal_seen else None
+            if plan.pose is not None and not plan.goal_seen and (plan.pose.row, plan.pose.col) == a.pos:
+                a.own_cell_poses += 1
             moved = a.move_to((plan.pose.row, plan.pose.col)) if plan.pose is not None else 0.0
             a.stuck = a.stuck + 1 if moved == 0.0 else 0
             if moved == 0.0 and plan.pose is not None and not plan.goal_seen:
@@ -194,7 +196,8 @@ def metrics(agents) -> dict:
         d = a.world.success_field(a.episode.goal)[a.pos]
         dts.append(0.0 if a.success else float(d) if np.isfinite(d) else opt)
     return {'SR': 100 * np.mean(sr), 'SPL': 100 * np.mean(spl), 'DTS': float(np.mean(dts)),
-            'episodes': len(agents), 'path_m': float(np.mean([a.travelled for a in agents]))}
+            'episodes': len(agents), 'path_m': float(np.mean([a.travelled for a in agents])),
+            'own_cell_poses': int(sum(a.own_cell_poses for a in agents))}
 
 
 def table(results: dict) -> str:
@@ -307,6 +310,8 @@ def main(argv=None):
           f'smoothing={args.likelihood_smoothing} likelihood={args.goal_likelihood} '
           f'context={args.context_cells or "whole map"}')
     print(table(results))
+    print("exploring poses on the agent's own cell: " + ', '.join(f"{p} {m['own_cell_poses']}"
+                                                                  for p, m in results.items()))
     print('seconds: ' + ', '.join(f'{p} {s:.0f}' for p, s in seconds.items())
           + f'; total {time.perf_counter() - t0:.0f}')
     if args.picture:

@@ -108,6 +108,7 @@ class Agent:
     refuted: list = field(default_factory=list)  # the seen-goal poses it reached without success
     stuck: int = 0  # plans in a row that did not move it
     blocked: list = field(default_factory=list)  # exploring poses a plan did not move it towards
+    own_cell_poses: int = 0  # exploring poses it was sent to while standing on them (should stay 0)
     budget_m: float = BUDGET_M
     sense_m: float = SENSE_M
     # how it perceives what it sees: a worlds.perception_noise.PerceivedFloor of the world's labels
