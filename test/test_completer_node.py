@@ -617,3 +617,27 @@ def test_a_model_load_that_hangs_fails_start_up_with_a_clear_error(monkeypatch):
     finally:
         release.set()
         rclpy.try_shutdown(context=context)
+
+
+def test_a_signal_between_the_shutdown_check_and_the_call_is_the_shutdown_asked_for(monkeypatch):
+    """A SIGINT while main() ends can shut the context down inside rclpy.try_shutdown, between its
+    ok() check and its call (RCLError "rcl_shutdown already called", seen once in a suite run): the
+    node then exits 0; an error with the context still up is raised."""
+    from fastmap_ros.ros import completer_node
+    state = {'ok': True}
+
+    def shut_under_the_call():
+        state['ok'] = False
+        raise RuntimeError('failed to shutdown: rcl_shutdown already called on the given context')
+
+    monkeypatch.setattr(completer_node.rclpy, 'try_shutdown', shut_under_the_call)
+    monkeypatch.setattr(completer_node.rclpy, 'ok', lambda: state['ok'])
+    completer_node._try_shutdown()  # no error: the context is down, as asked
+
+    def fails_with_the_context_up():
+        raise RuntimeError('something else')
+
+    monkeypatch.setattr(completer_node.rclpy, 'try_shutdown', fails_with_the_context_up)
+    state['ok'] = True
+    with pytest.raises(RuntimeError, match='something else'):
+        completer_node._try_shutdown()

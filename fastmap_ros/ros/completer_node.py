@@ -706,10 +706,20 @@ class CompleterNode(LifecycleNode):
         return self._worker is not None and self._worker.is_alive()
 
 
+def _try_shutdown():
+    """rclpy.try_shutdown, where a signal's handler may shut the context down between its check and
+    its call (RCLError "rcl_shutdown already called"): that is the shutdown asked for."""
+    try:
+        rclpy.try_shutdown()
+    except Exception:
+        if rclpy.ok():
+            raise
+
+
 def _hard_exit(code: int):
     """Leave without interpreter shutdown: a worker thread may still be inside torch, and a normal
     exit would run C++ static destructors under its running ops (std::terminate, SIGABRT)."""
-    rclpy.try_shutdown()
+    _try_shutdown()
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
@@ -747,7 +757,7 @@ def main(args=None):
         except Exception:
             if rclpy.ok():
                 raise
-        rclpy.try_shutdown()
+        _try_shutdown()
     if node is None or node.completing:
         _hard_exit(0)  # stopped while starting (the worker may be warming up), or mid-completion
     return 0
