@@ -109,3 +109,25 @@ def test_with_ema_the_snapshot_is_the_moving_average_not_the_last_weights(states
     state = torch.load(tmp_path / 'raw' / 'prior_state.pt', weights_only=True)
     written = {k[len('prior.'):]: v for k, v in load_file(snapshot).items()}
     assert 'prior_ema' not in state and all(torch.equal(written[k], v) for k, v in state['prior'].items())
+
+
+def test_a_fusion_head_trains_alone_on_the_frozen_house_completion(states_dir, tmp_path):
+    """train --stage house --fusion-width: the snapshot's U-Net is the --init model's house completion
+    bit for bit, its head has left zero, and the written part loads as a house completion."""
+    import json
+    import torch
+    from fastmap_ros.model.checkpoint import DEFAULT_MODEL, load_house_completion, read_metadata
+    from fastmap_ros.training import house_train
+    from fastmap_ros.training.train import _load_state, _log, _save_state, _steps
+    tc = house_train.HouseTrainConfig(steps=3, batch=2, crop=32, val_every=3, val_states=1, window_share=0.5,
+                                      fusion_width=8)
+    run_dir = tmp_path / 'fusion'
+    os.makedirs(run_dir)
+    snapshot = house_train.train_house(str(run_dir), _log, lambda *a: _steps(*a, show=False), _save_state,
+                                       _load_state, tc, states_dir=states_dir, init=DEFAULT_MODEL)
+    trained = load_house_completion(snapshot, json.loads(read_metadata(snapshot)['config']))
+    base = load_house_completion(DEFAULT_MODEL, json.loads(read_metadata(DEFAULT_MODEL)['config']))
+    assert trained.cfg.fusion_width == 8 and trained.input_channels == base.input_channels + 16
+    for k, v in base.state_dict().items():
+        assert torch.equal(trained.state_dict()[k], v), k
+    assert trained.fusion[-1].weight.abs().sum() > 0

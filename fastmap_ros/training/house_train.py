@@ -1,12 +1,9 @@
 """`python -m fastmap_ros train --stage house`: the house-scale completion
 (fastmap_ros.model.house_completion) on exploration states of the train floors and houses, with
-perception noise on the inputs and the clean truth as the target.
-
-    python -m fastmap_ros states --dataset gibson --split train --trajectories 3
-    python -m fastmap_ros states --dataset procthor --split train --trajectories 1
-    python -m fastmap_ros states --dataset gibson --split val --trajectories 4
-    python -m fastmap_ros states --dataset procthor --split val --trajectories 1
-    python -m fastmap_ros train --stage house --init MODEL --run-dir runs/house --threads 1
+perception noise on the inputs and the clean truth as the target. The states first (`python -m
+fastmap_ros states --dataset D --split S --trajectories N`: Gibson train 3, val 4; ProcTHOR train and
+val 1), then `python -m fastmap_ros train --stage house --init MODEL --run-dir runs/house --threads 1`
+(docs/MODEL.md section 6 has the commands in order).
 
 Each step: a batch of states (half Gibson, half ProcTHOR; states below 60% coverage drawn twice as
 often), each seen through a noise level drawn from noise_mix (worlds/perception_noise.py; one of
@@ -33,7 +30,7 @@ from fastmap_ros.model.house_completion import (build_house_completion, house_co
                                                 layer_shares, upsample_probabilities)
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.explore_states import OUT as STATES
-from fastmap_ros.training.prior_train import _augment, LOW_COVERAGE, StateSet
+from fastmap_ros.training.prior_train import _augment, LOW_COVERAGE, StateSet, train_loop
 from fastmap_ros.training.robot_metrics import RobotStateMetrics
 from fastmap_ros.worlds.perception_noise import NOISE_LEVELS, PerceivedFloor, trajectory_starts
 
@@ -199,16 +196,9 @@ def train_house(run_dir: str, log, steps_iter, save_state, load_state, tc: House
     opt = torch.optim.AdamW(params, lr=tc.lr, weight_decay=tc.weight_decay)
     state_path = os.path.join(run_dir, 'house_state.pt')
     start, _ = load_state(state_path, {'house': module}, opt)
-    rng = np.random.default_rng([tc.seed, start])
-    module.train()
     out = None
-    for step, bar in steps_iter(opt, start, tc.steps, tc.lr, 'house'):
-        x, y, m = batch(train_sets, rng, tc)
-        loss = loss_fn(module(x), y, m)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        bar.set_postfix(loss=f'{loss.item():.4f}')
+    for step, loss in train_loop(module, opt, steps_iter, start, tc, 'house',
+                                 lambda rng: batch(train_sets, rng, tc), loss_fn):
         if step % tc.val_every == 0 or step == tc.steps or step == start + 1 == 1:
             record = {'stage': 'house', 'step': step, 'loss': loss.item()}
             for d, s in val_sets.items():

@@ -47,6 +47,22 @@ MIN_GOAL_CELLS = 10
 STATES_SPLIT = {'prior_train': 'train', 'guidance_val': 'train'}  # where those parts' states are generated
 
 
+def train_loop(module, opt, steps_iter, start: int, tc, name: str, next_batch, loss):
+    """The steps of a U-Net's training run from `start` (resumed): yields (step, loss tensor) after
+    each optimiser step on loss(module(x), y, m) of next_batch(rng) -> (x, y, m); rng seeded by
+    (tc.seed, start), as a resumed run needs."""
+    rng = np.random.default_rng([tc.seed, start])
+    module.train()
+    for step, bar in steps_iter(opt, start, tc.steps, tc.lr, name):
+        x, y, m = next_batch(rng)
+        value = loss(module(x), y, m)
+        opt.zero_grad()
+        value.backward()
+        opt.step()
+        bar.set_postfix(loss=f'{value.item():.4f}')
+        yield step, value
+
+
 @dataclass
 class PriorTrainConfig:
     steps: int = 600
@@ -224,20 +240,13 @@ def train_prior(run_dir: str, log, steps_iter, save_state, load_state, tc: Prior
         modules['prior_ema'] = copy.deepcopy(module)
     start, _ = load_state(state_path, modules, opt)
     kept = modules.get('prior_ema', module)  # the weights validated and written
-    rng = np.random.default_rng([tc.seed, start])
-    module.train()
     out = None
-    for step, bar in steps_iter(opt, start, tc.steps, tc.lr, 'prior'):
-        x, y, m = batch(train_sets, rng, tc)
-        loss = loss_fn(module(x), y, m)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    for step, loss in train_loop(module, opt, steps_iter, start, tc, 'prior',
+                                 lambda rng: batch(train_sets, rng, tc), loss_fn):
         if kept is not module:
             with torch.no_grad():
                 for a, p in zip(kept.parameters(), module.parameters()):
                     a.lerp_(p, 1.0 - tc.ema_decay)
-        bar.set_postfix(loss=f'{loss.item():.4f}')
         if step % tc.val_every == 0 or step == tc.steps:
             record = {'stage': 'prior', 'step': step, 'loss': loss.item()}
             for d, s in val_sets.items():
