@@ -26,7 +26,7 @@ setup(
     tests_require=['pytest'],
     entry_points={
         'console_scripts': [
-            'completer = fastmap_ros.ros.completer_node:main',
+            'completer = fastmap_ros.ros.completer_node:script_main',
             'bag_complete = fastmap_ros.offline.bag_complete:script_main',
         ],
     },

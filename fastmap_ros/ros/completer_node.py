@@ -23,6 +23,7 @@ would hide the map subscriptions, the timer and the wake-up itself, and the exec
 for good.
 """
 import dataclasses
+import faulthandler
 import json
 import logging
 import math
@@ -726,6 +727,8 @@ def _hard_exit(code: int):
 
 
 def main(args=None):
+    # a crash in native code (rcl, Fast DDS, torch) prints every thread's Python stack to stderr
+    faulthandler.enable()
     rclpy.init(args=args)
     node = executor = None
     try:
@@ -763,5 +766,13 @@ def main(args=None):
     return 0
 
 
+def script_main():
+    """The installed `completer`: main(), then an exit without the interpreter's shutdown. The node,
+    its executor and the rcl context are down by then; the shutdown's C++ static destructors (Fast DDS,
+    torch) ended two of about 550 node stops in one loaded run of two suites at once with SIGSEGV (-11)
+    after a clean stop (cause not found; faulthandler now prints the stack of such a crash)."""
+    _hard_exit(main())
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    script_main()
