@@ -84,7 +84,6 @@ def score_states(todo, columns, completers, cooc):
     """todo: [(world, observed, goal, the robot's label grid or None: the truth on observed)] ->
     {column: [AUC or None]} in order."""
     out = {c: [] for c in columns}
-    todo = [t if len(t) == 4 else (*t, None) for t in todo]
     for k in range(0, len(todo), BATCH):
         chunk = [t[:3] for t in todo[k:k + BATCH]]
         labels = [np.where(obs, w.labels, -1).astype(np.int8) if seen is None else seen

@@ -202,3 +202,17 @@ def test_the_default_guidance_needs_its_likelihood():
     assert guided.success and blind.success and fbe.success
     assert guided.travelled < 0.8 * blind.travelled, (guided.travelled, blind.travelled)
     assert guided.travelled < 0.8 * fbe.travelled
+
+
+def test_an_exploring_pose_on_the_agents_own_cell_is_counted(monkeypatch):
+    """The count the tables print: a planner that sends the agent to where it stands is counted at
+    every such plan (3: the episode ends when it is stuck), a seen-goal pose there is not."""
+    from fastmap_ros.completion.goal_pose import Candidate, GoalPlan
+    world = navbench.World('dead_end', dead_end_corridor())
+    start = (30, 95)
+    episodes = [navbench.Episode(0, CHAIR, start, float(world.success_field(CHAIR)[start]))]
+    for goal_seen, expected in ((False, navbench.MAX_STUCK), (True, 0)):
+        monkeypatch.setattr(navbench, 'plan_goal', lambda *args, seen=goal_seen, **kw: GoalPlan(
+            Candidate(*args[5], 0.0, 0.0, 0.0, 0.0), goal_seen=seen))
+        results, _, _ = navbench.benchmark([world], episodes, ('fbe',), progress=False)
+        assert results['fbe']['own_cell_poses'] == expected

@@ -177,12 +177,14 @@ def nearest_shares(features: np.ndarray, num_layers: int = 16) -> np.ndarray:
     return np.ascontiguousarray(shares[:, iy, ix], np.float32)
 
 
+def with_fusion_input(x: np.ndarray, cfg: GoalPriorConfig) -> np.ndarray:
+    """prior_features' x, with nearest fill's shares after it where cfg has a fusion head."""
+    return np.concatenate([x, nearest_shares(x, cfg.categories)]) if cfg.fusion_width else x
+
+
 def features_for(module: 'GoalPrior', labels: np.ndarray) -> np.ndarray:
     """The input `module` takes for a model-resolution label grid."""
-    x = prior_features(labels, distances=module.cfg.distance_features)
-    if module.cfg.fusion_width:
-        x = np.concatenate([x, nearest_shares(x, module.cfg.categories)])
-    return x
+    return with_fusion_input(prior_features(labels, distances=module.cfg.distance_features), module.cfg)
 
 
 def prior_targets(true_labels: np.ndarray, categories: int = 15, resolution: float = 0.05) -> np.ndarray:

@@ -16,6 +16,7 @@ prior's (prior_train.StateSet.window_inputs), so that objmask50's windows are no
 with threshold 0.5, on val states clean and at `medium`, go to RUN_DIR/train_log.jsonl (nearest
 fill's once, at step 1) and the weights to RUN_DIR/house_step<N>.safetensors; RUN_DIR/house_state.pt resumes the run.
 """
+import json
 import os
 from dataclasses import dataclass
 
@@ -25,7 +26,7 @@ import torch.nn.functional as F
 
 from msg_adapters import labels_to_layers, layers_to_labels
 
-from fastmap_ros.model.goal_prior import features_for, nearest_shares, prior_features
+from fastmap_ros.model.goal_prior import features_for, GoalPriorConfig, prior_features, with_fusion_input
 from fastmap_ros.model.house_completion import (build_house_completion, house_completion_config,
                                                 layer_shares, upsample_probabilities)
 from fastmap_ros.runtime.nearest import nearest_fill
@@ -60,9 +61,9 @@ class NoisyStates:
     """A StateSet whose states are seen through perception noise: each floor's PerceivedFloor per
     (level, seed) made once, and each state's trajectory so far (for drift)."""
 
-    def __init__(self, states: StateSet, fusion: bool = False):
+    def __init__(self, states: StateSet, cfg: GoalPriorConfig = None):
         self.s = states
-        self.fusion = fusion  # nearest fill's shares join the input (a fusion head's)
+        self.cfg = cfg  # the network the inputs are for (None: the U-Net's features alone)
         self.starts = [trajectory_starts(obs) for obs in states.observed]
         self._perceived = {}
 
@@ -84,13 +85,12 @@ class NoisyStates:
         """(features (C, h, w), targets (16, h, w), loss weights (h, w)) of state j."""
         k, _ = self.s.index[j]
         labels, _ = self.labels(j, noise, seed)
-        x = with_nearest(prior_features(labels, distances=self.s.distances), self.fusion)
+        x = self.model_input(prior_features(labels, distances=self.s.distances))
         return x, self.s.targets[k], (x[0] < 0.5).astype(np.float32)
 
-
-def with_nearest(x: np.ndarray, fusion: bool) -> np.ndarray:
-    """The features x with nearest fill's layer shares after them where a fusion head takes them."""
-    return np.concatenate([x, nearest_shares(x)]) if fusion else x
+    def model_input(self, x: np.ndarray) -> np.ndarray:
+        """prior_features' x as the network of cfg takes it (with_fusion_input)."""
+        return with_fusion_input(x, self.cfg) if self.cfg is not None else x
 
 
 def batch(sets, rng, tc: HouseTrainConfig):
@@ -100,7 +100,7 @@ def batch(sets, rng, tc: HouseTrainConfig):
         s = sets[b % len(sets)]
         if tc.window_share > 0 and rng.random() < tc.window_share:
             x, y, m = s.s.window_inputs(rng, float(rng.uniform(*tc.window_ratio)))
-            x = with_nearest(x, s.fusion)
+            x = s.model_input(x)
         else:
             p = np.where(s.s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
             j = int(rng.choice(len(s), p=p / p.sum()))
@@ -169,15 +169,14 @@ def train_house(run_dir: str, log, steps_iter, save_state, load_state, tc: House
     """-> the path of the last snapshot. Resumes from RUN_DIR/house_state.pt. With tc.fusion_width,
     the U-Net is the house completion of the model file `init`, frozen, and only the head learns."""
     from fastmap_ros.model.checkpoint import load_house_completion, read_metadata, write_model_file
-    import json
     fusion = tc.fusion_width > 0
     cfg = house_completion_config(fusion_width=tc.fusion_width)
-    sets = [NoisyStates(StateSet(d, 'prior_train', states_dir, cfg.distance_features, layer_shares), fusion)
+    sets = [NoisyStates(StateSet(d, 'prior_train', states_dir, cfg.distance_features, layer_shares), cfg)
             for d in ('gibson', 'procthor')]
     train_sets = [s for s in sets if len(s)]
     if not train_sets:
         raise SystemExit(f'no exploration states under {states_dir}: run python -m fastmap_ros states first')
-    val_sets = {d: NoisyStates(StateSet(d, 'val', states_dir, cfg.distance_features, layer_shares), fusion)
+    val_sets = {d: NoisyStates(StateSet(d, 'val', states_dir, cfg.distance_features, layer_shares), cfg)
                 for d in ('gibson', 'procthor')}
     print('train states: ' + ', '.join(f'{len(s)} on {len(s.s.worlds)} floors' for s in train_sets)
           + '; val states: ' + ', '.join(f'{d} {len(s)}' for d, s in val_sets.items()))
