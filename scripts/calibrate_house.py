@@ -39,7 +39,8 @@ from fastmap_ros.model.layers import RESOLUTION_M  # noqa: E402
 from fastmap_ros.runtime.inference import FastMap  # noqa: E402
 from fastmap_ros.runtime.house_map import far_cells, layer_probabilities, starting_point  # noqa: E402
 from fastmap_ros.runtime.tiling import complete_map  # noqa: E402
-from fastmap_ros.training.house_train import nearest_labels, NoisyStates  # noqa: E402
+from fastmap_ros.training.house_train import nearest_labels  # noqa: E402
+from fastmap_ros.training.noisy_states import NoisyStates  # noqa: E402
 from fastmap_ros.training.prior_train import StateSet  # noqa: E402
 from fastmap_ros.training.robot_metrics import bounding_box  # noqa: E402
 from fastmap_ros.training.robot_protocol import picked  # noqa: E402

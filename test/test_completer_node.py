@@ -25,6 +25,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
 import ros_env
+from fastmap_ros import settings
 from fastmap_ros.ros.completer_node import CompleterNode, make_executor
 from fastmap_ros.tools.bag_player import BagPlayer, stamp_of, TopicLog
 from fastmap_ros.completion.goals import parse_goal
@@ -194,6 +195,30 @@ def test_runtime_parameters(ros):
     assert not node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'patch'
     assert node.set_parameters([Parameter('context_decoder', value=True)])[0].successful
     assert node.completer.model.use_context and node.diagnostics_values()['decoder'] == 'context'
+
+
+def test_every_runtime_parameter_takes_effect(ros):
+    """Each parameter a user may change on the running node (settings: runtime) reaches what it sets;
+    the values are put back."""
+    node = ros.labels_node
+    runtime = {spec.name for spec in settings.SETTINGS if spec.runtime}
+    assert runtime <= set(node._live_setters()), runtime - set(node._live_setters())
+    changes = {'window_overlap': (0.5, lambda: node.completer.overlap),
+               'goal_likelihood': ('marginal', lambda: node.completer.likelihood),
+               'house_completion': (False, lambda: node.completer.house_completion),
+               'robot_pose_timeout_s': (2.0, lambda: node._robot.timeout_s),
+               'goal_pose_min_change_m': (1.5, lambda: node._guidance.min_change_m),
+               'occupancy_free_thresh': (0.2, lambda: node._occupancy[0]),
+               'occupancy_occupied_thresh': (0.7, lambda: node._occupancy[1]),
+               'goal_gain_m': (9.0, lambda: node._guidance.weights.gain_m),
+               'goal_commit_m': (1.0, lambda: node._guidance.weights.commit_m)}
+    for name, (value, read) in changes.items():
+        before = node.get_parameter(name).value
+        assert read() == before != value, name
+        assert node.set_parameters([Parameter(name, value=value)])[0].successful, name
+        assert read() == value, name
+        assert node.set_parameters([Parameter(name, value=before)])[0].successful, name
+        assert read() == before, name
 
 
 def test_explore_labels_bag(ros, bag_path, read_bag):

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from fastmap_ros.training import explore_states, prior_train, splits
+from fastmap_ros.training.noisy_states import NoisyStates
 from fastmap_ros.training.train import _prior_options
 from fastmap_ros.worlds.exploration import ExploreSettings
 from fastmap_ros.worlds.homes import synthetic_home
@@ -66,7 +67,7 @@ def test_a_window_hides_one_goal_category_and_half_its_patches(states_dir):
 
 
 def test_a_batch_of_windows_only_when_window_share_is_one(states_dir):
-    s = prior_train.StateSet('gibson', 'prior_train', states_dir)
+    s = NoisyStates(prior_train.StateSet('gibson', 'prior_train', states_dir))
     rng = np.random.default_rng(0)
     tc = prior_train.PriorTrainConfig(batch=4, crop=64, window_share=1.0)
     x, y, m = prior_train.batch([s], rng, tc)
@@ -78,9 +79,40 @@ def test_a_batch_of_windows_only_when_window_share_is_one(states_dir):
     assert (m[:, :, 56:] > 0).any() or (m[:, :, :, 56:] > 0).any()  # states span the whole home
 
 
+def test_noisy_inputs_keep_the_clean_targets(states_dir):
+    """noise_mix: the features are those of the perceived map, the targets and the home those of the
+    clean truth; a clean-only mix draws no noise (its batches are those of a run before the option)."""
+    s = NoisyStates(prior_train.StateSet('gibson', 'prior_train', states_dir))
+    j = len(s) - 1  # the last state has seen the most
+    x, y, m = s.inputs(j, 'clean', 0, 0.1)
+    xn, yn, mn = s.inputs(j, 'high', 0, 0.1)
+    assert np.array_equal(y, yn) and not np.allclose(x, xn)
+    assert all(set(np.unique(w).astype(float).round(6).tolist()) <= {0.0, 0.1, 1.0} for w in (m, mn))
+    reference = prior_train.StateSet('gibson', 'prior_train', states_dir).inputs(j, 0.1)
+    assert all(np.array_equal(a, b) for a, b in zip((x, y, m), reference))
+    tc = prior_train.PriorTrainConfig(batch=3, crop=32)
+    noisy = prior_train.PriorTrainConfig(batch=3, crop=32, noise_mix=(0.0, 0.0, 1.0, 0.0))
+    a = prior_train.batch([s], np.random.default_rng(5), tc)
+    b = prior_train.batch([s], np.random.default_rng(5), tc)
+    c = prior_train.batch([s], np.random.default_rng(5), noisy)
+    assert all(np.array_equal(u, v) for u, v in zip(a, b))
+    assert not all(np.array_equal(u, v) for u, v in zip(a, c))
+
+
+def test_the_val_curve_has_a_column_per_noise_level(states_dir, tmp_path):
+    import json
+    tc = prior_train.PriorTrainConfig(steps=2, batch=2, crop=32, val_every=2, val_states=2,
+                                      noise_mix=(0.5, 0.0, 0.5, 0.0), val_noise=('clean', 'medium'))
+    _run(tmp_path / 'noisy', tc, states_dir)
+    with open(tmp_path / 'noisy' / 'train_log.jsonl') as f:
+        record = [json.loads(line) for line in f][-1]
+    assert {'gibson_guidance_auc_low', 'gibson_guidance_medium_auc_low',
+            'gibson_guidance_medium_pairs_all'} <= set(record)
+
+
 def test_prior_options_take_the_type_of_each_field():
-    assert _prior_options(['window_share=0.3', 'steps=40', 'window_ratio=0.2,0.6']) == {
-        'window_share': 0.3, 'steps': 40, 'window_ratio': (0.2, 0.6)}
+    assert _prior_options(['window_share=0.3', 'steps=40', 'window_ratio=0.2,0.6', 'val_noise=clean,medium']) == {
+        'window_share': 0.3, 'steps': 40, 'window_ratio': (0.2, 0.6), 'val_noise': ('clean', 'medium')}
     with pytest.raises(SystemExit, match='PriorTrainConfig field'):
         _prior_options(['no_such_field=1'])
     with pytest.raises(SystemExit):

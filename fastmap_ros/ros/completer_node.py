@@ -439,35 +439,40 @@ class CompleterNode(LifecycleNode):
             if free > occupied:
                 raise ValueError(f'occupancy_free_thresh ({free}) must not exceed occupancy_occupied_thresh '
                                  f'({occupied})')
+            setters = self._live_setters()
             for param in params:
-                if param.name == 'goal':
-                    self._set_goal(param.value)
-                elif param.name == 'window_overlap':
-                    self.completer.overlap = param.value
-                elif param.name == 'likelihood_smoothing':
-                    self.completer.smoothing = param.value
-                elif param.name == 'goal_likelihood':
-                    self.completer.likelihood = param.value
-                elif param.name == 'context_decoder':
-                    self.completer.model.use_context = bool(param.value)
-                elif param.name == 'house_completion':
-                    self.completer.house_completion = bool(param.value)
-                elif param.name in SETTING_FIELDS:
-                    self._guidance.set_weights({param.name: param.value})
-                elif param.name == 'robot_pose_timeout_s':
-                    self._robot.timeout_s = param.value
-                elif param.name == 'goal_pose_min_change_m':
-                    self._guidance.min_change_m = param.value
-                elif param.name in ('occupancy_free_thresh', 'occupancy_occupied_thresh'):
-                    with self._lock:
-                        free, occupied = self._occupancy
-                        if param.name == 'occupancy_free_thresh':
-                            self._occupancy = (param.value, occupied)
-                        else:
-                            self._occupancy = (free, param.value)
+                if param.name in setters:
+                    setters[param.name](param.value)
         except (GoalError, ValueError) as e:
             return SetParametersResult(successful=False, reason=str(e))
         return SetParametersResult(successful=True)
+
+    def _live_setters(self) -> dict:
+        """Parameter name -> how a new value takes effect on the configured node (the parameters not
+        named here are read at configure)."""
+        c = self.completer
+        setters = {
+            'goal': self._set_goal,
+            'window_overlap': lambda v: setattr(c, 'overlap', v),
+            'likelihood_smoothing': lambda v: setattr(c, 'smoothing', v),
+            'goal_likelihood': lambda v: setattr(c, 'likelihood', v),
+            'context_decoder': lambda v: setattr(c.model, 'use_context', bool(v)),
+            'house_completion': lambda v: setattr(c, 'house_completion', bool(v)),
+            'robot_pose_timeout_s': lambda v: setattr(self._robot, 'timeout_s', v),
+            'goal_pose_min_change_m': lambda v: setattr(self._guidance, 'min_change_m', v),
+            'occupancy_free_thresh': lambda v: self._set_occupancy(0, v),
+            'occupancy_occupied_thresh': lambda v: self._set_occupancy(1, v),
+        }
+        for name in SETTING_FIELDS:  # the goal pose's score weights
+            setters[name] = lambda v, name=name: self._guidance.set_weights({name: v})
+        return setters
+
+    def _set_occupancy(self, i: int, value: float):
+        """Threshold i (0: free, 1: occupied) of the occupancy input's conversion."""
+        with self._lock:
+            pair = list(self._occupancy)
+            pair[i] = value
+            self._occupancy = tuple(pair)
 
     # --- inputs ------------------------------------------------------------------------------------
     def _warn(self, key, status, line):

@@ -26,14 +26,15 @@ import torch.nn.functional as F
 
 from msg_adapters import labels_to_layers, layers_to_labels
 
-from fastmap_ros.model.goal_prior import features_for, GoalPriorConfig, prior_features, with_fusion_input
+from fastmap_ros.model.goal_prior import features_for
 from fastmap_ros.model.house_completion import (build_house_completion, house_completion_config,
                                                 layer_shares, upsample_probabilities)
 from fastmap_ros.runtime.nearest import nearest_fill
 from fastmap_ros.training.explore_states import OUT as STATES
+from fastmap_ros.training.noisy_states import NoisyStates
 from fastmap_ros.training.prior_train import _augment, LOW_COVERAGE, StateSet, train_loop
 from fastmap_ros.training.robot_metrics import RobotStateMetrics
-from fastmap_ros.worlds.perception_noise import NOISE_LEVELS, PerceivedFloor, trajectory_starts
+from fastmap_ros.worlds.perception_noise import NOISE_LEVELS
 
 
 @dataclass
@@ -55,42 +56,6 @@ class HouseTrainConfig:
     # >0: train only a fusion head of this width (model/goal_prior.py) on the --init model's house
     # completion, which stays as it is
     fusion_width: int = 0
-
-
-class NoisyStates:
-    """A StateSet whose states are seen through perception noise: each floor's PerceivedFloor per
-    (level, seed) made once, and each state's trajectory so far (for drift)."""
-
-    def __init__(self, states: StateSet, cfg: GoalPriorConfig = None):
-        self.s = states
-        self.cfg = cfg  # the network the inputs are for (None: the U-Net's features alone)
-        self.starts = [trajectory_starts(obs) for obs in states.observed]
-        self._perceived = {}
-
-    def __len__(self):
-        return len(self.s)
-
-    def labels(self, j: int, noise: str, seed: int) -> tuple:
-        """(noisy label grid, observed mask) of state j."""
-        k, i = self.s.index[j]
-        w, obs = self.s.worlds[k], self.s.observed[k]
-        if noise == 'clean':
-            return np.where(obs[i], w.labels, -1).astype(np.int8), obs[i]
-        key = (k, noise, seed)
-        if key not in self._perceived:
-            self._perceived[key] = PerceivedFloor(w.labels, noise, seed=[seed, k])
-        return self._perceived[key].noisy_labels(obs[self.starts[k][i]:i + 1]), obs[i]
-
-    def inputs(self, j: int, noise: str, seed: int):
-        """(features (C, h, w), targets (16, h, w), loss weights (h, w)) of state j."""
-        k, _ = self.s.index[j]
-        labels, _ = self.labels(j, noise, seed)
-        x = self.model_input(prior_features(labels, distances=self.s.distances))
-        return x, self.s.targets[k], (x[0] < 0.5).astype(np.float32)
-
-    def model_input(self, x: np.ndarray) -> np.ndarray:
-        """prior_features' x as the network of cfg takes it (with_fusion_input)."""
-        return with_fusion_input(x, self.cfg) if self.cfg is not None else x
 
 
 def batch(sets, rng, tc: HouseTrainConfig):

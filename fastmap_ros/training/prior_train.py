@@ -17,6 +17,9 @@ a WINDOW x WINDOW (11 m) square of a train floor, its 16 x 16 patches hidden obj
 objmask evaluation (every patch of one goal category present, then random patches up to a ratio),
 nothing outside the window observed: the input the prior meets in `eval` and in a window a user
 sends, where a robot's states never show it a mostly-seen room with one object hidden.
+With noise_mix beyond clean, a state's input is seen through a perception-noise level drawn from it
+(training/noisy_states.py: misses, confusions, smears, false positives, drift along the state's
+trajectory) and the targets stay the clean truth's; val_noise adds val columns at those levels.
 The Gibson floors of guidance_val (params/splits.yaml) are never trained on: their states
 (generated under train/) are a second Gibson val set.
 Every `val_every` steps the AUC on the val states (the same measure as scripts/likelihood_auc.py)
@@ -39,7 +42,9 @@ from fastmap_ros.training.data import patch_mask_to_cells, patch_presence
 from fastmap_ros.training.explore_states import floor_state_paths, load_floor_states, OUT as STATES
 from fastmap_ros.training.goal_auc import near_goal_auc
 from fastmap_ros.training.masking import make_mask, pick_goal
+from fastmap_ros.training.noisy_states import NoisyStates
 from fastmap_ros.training.splits import split_floors
+from fastmap_ros.worlds.perception_noise import NOISE_LEVELS
 from fastmap_ros.worlds.robot import World
 
 LOW_COVERAGE = 0.6
@@ -77,6 +82,9 @@ class PriorTrainConfig:
     window_share: float = 0.0  # share of a batch's items that are half-observed windows, not states
     window_ratio: tuple = (0.3, 0.75)  # a window's hidden share of patches, uniform in this range
     ema_decay: float = 0.0  # > 0: validate and write an exponential moving average of the weights
+    noise_mix: tuple = (1.0, 0.0, 0.0, 0.0)  # shares of clean, low, medium, high inputs (NOISE_LEVELS)
+    noise_seeds: int = 4  # perception-noise draws per floor
+    val_noise: tuple = ('clean',)  # noise levels of the val curve (the snapshot picked on their mean)
     seed: int = 0
 
 
@@ -171,15 +179,22 @@ def _augment(arrays, rng, crop):
 
 
 def batch(sets, rng, tc: PriorTrainConfig):
+    """A batch of (features, targets, weights) tensors from NoisyStates sets (perception noise on
+    the inputs as noise_mix draws it, the clean truth as the target)."""
     xs, ys, ms = [], [], []
+    mix = np.asarray(tc.noise_mix, np.float64)
     for b in range(tc.batch):
         s = sets[b % len(sets)]
         if tc.window_share > 0 and rng.random() < tc.window_share:
-            x, y, m = s.window_inputs(rng, float(rng.uniform(*tc.window_ratio)), tc.outside_weight)
+            x, y, m = s.s.window_inputs(rng, float(rng.uniform(*tc.window_ratio)), tc.outside_weight)
         else:
-            p = np.where(s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
+            p = np.where(s.s.cover < LOW_COVERAGE, tc.low_coverage_weight, 1.0)
             j = int(rng.choice(len(s), p=p / p.sum()))
-            x, y, m = s.inputs(j, tc.outside_weight)
+            noise, seed = 'clean', 0
+            if mix[1:].sum() > 0:  # no draw for clean-only runs: their batches stay as they were
+                noise = NOISE_LEVELS[int(rng.choice(len(mix), p=mix / mix.sum()))]
+                seed = int(rng.integers(tc.noise_seeds))
+            x, y, m = s.inputs(j, noise, seed, tc.outside_weight)
         x, y, m = _augment([x, y, m[None]], rng, tc.crop)
         xs.append(x)
         ys.append(y)
@@ -193,15 +208,18 @@ def loss_fn(logits, target, weight):
     return (bce * weight).sum() / (weight.sum() * logits.shape[1]).clamp(min=1)
 
 
-def validate(module, s: StateSet, count: int) -> dict:
-    """Mean near-goal AUC over (state, present goal category), below LOW_COVERAGE and overall."""
+def validate(module, states: NoisyStates, count: int, noise: str = 'clean') -> dict:
+    """Mean near-goal AUC over (state, present goal category), below LOW_COVERAGE and overall, with
+    the states seen at a noise level (seed 0) and the goal cells of the clean truth."""
     module.eval()
+    s = states.s
     picks = np.unique(np.linspace(0, len(s) - 1, min(count, len(s))).round().astype(int)) if len(s) else []
     low, every = [], []
     for j in picks:
-        k, i = s.index[j]
-        w, obs = s.worlds[k], s.observed[k][i]
-        prob = category_probabilities(module, np.where(obs, w.labels, -1), 0.05)
+        k, _ = s.index[j]
+        w = s.worlds[k]
+        labels, obs = states.labels(j, noise, 0)
+        prob = category_probabilities(module, labels, 0.05)
         for c in range(1, 16):
             goal = w.goal_cells(c)
             if goal.sum() < MIN_GOAL_CELLS:
@@ -221,15 +239,15 @@ def train_prior(run_dir: str, log, steps_iter, save_state, load_state, tc: Prior
                 cfg: GoalPriorConfig = GoalPriorConfig(), states_dir: str = STATES):
     """-> (module, path of the last step's weights file). Resumes from RUN_DIR/prior_state.pt."""
     from fastmap_ros.model.checkpoint import write_model_file
-    sets = [StateSet(d, 'prior_train', states_dir, cfg.distance_features) for d in ('gibson', 'procthor')]
+    sets = [NoisyStates(StateSet(d, 'prior_train', states_dir, cfg.distance_features)) for d in ('gibson', 'procthor')]
     train_sets = [s for s in sets if len(s)]
     if not train_sets:
         raise SystemExit(f'no exploration states under {states_dir}: run python -m fastmap_ros states first')
-    val_sets = {d: StateSet(d, 'val', states_dir, cfg.distance_features) for d in ('gibson', 'procthor')}
-    guidance = StateSet('gibson', 'guidance_val', states_dir, cfg.distance_features)
+    val_sets = {d: NoisyStates(StateSet(d, 'val', states_dir, cfg.distance_features)) for d in ('gibson', 'procthor')}
+    guidance = NoisyStates(StateSet('gibson', 'guidance_val', states_dir, cfg.distance_features))
     if len(guidance):
         val_sets['gibson_guidance'] = guidance
-    print('train states: ' + ', '.join(f'{len(s)} on {len(s.worlds)} floors' for s in train_sets)
+    print('train states: ' + ', '.join(f'{len(s)} on {len(s.s.worlds)} floors' for s in train_sets)
           + '; val states: ' + ', '.join(f'{d} {len(s)}' for d, s in val_sets.items()))
     torch.manual_seed(tc.seed)
     module = build_goal_prior(cfg.to_dict())
@@ -250,8 +268,9 @@ def train_prior(run_dir: str, log, steps_iter, save_state, load_state, tc: Prior
         if step % tc.val_every == 0 or step == tc.steps:
             record = {'stage': 'prior', 'step': step, 'loss': loss.item()}
             for d, s in val_sets.items():
-                if len(s):
-                    record.update({f'{d}_{k}': v for k, v in validate(kept, s, tc.val_states).items()})
+                for noise in tc.val_noise if len(s) else ():
+                    name = d if noise == 'clean' else f'{d}_{noise}'
+                    record.update({f'{name}_{k}': v for k, v in validate(kept, s, tc.val_states, noise).items()})
             log(run_dir, record)
             print(record)
             out = os.path.join(run_dir, f'prior_step{step}.safetensors')

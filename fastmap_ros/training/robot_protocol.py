@@ -16,7 +16,8 @@ from fastmap_ros.completion.completer import MapCompleter
 from fastmap_ros.model.layers import RESOLUTION_M
 from fastmap_ros.runtime.house_prior import house_prior_of
 from fastmap_ros.training.explore_states import OUT as STATES
-from fastmap_ros.training.house_train import nearest_labels, NoisyStates
+from fastmap_ros.training.house_train import nearest_labels
+from fastmap_ros.training.noisy_states import NoisyStates
 from fastmap_ros.training.prior_train import StateSet
 from fastmap_ros.training.robot_metrics import RobotStateMetrics
 

@@ -464,14 +464,19 @@ def _prior_options(options) -> dict:
         if not sep or not hasattr(defaults, key):
             raise SystemExit(f'--prior-option {item}: KEY=VALUE with KEY a PriorTrainConfig field')
         default = getattr(defaults, key)
-        out[key] = tuple(float(v) for v in value.split(',')) if isinstance(default, tuple) else type(default)(value)
+        if isinstance(default, tuple):
+            cast = type(default[0]) if default else float
+            out[key] = tuple(cast(v) for v in value.split(','))
+        else:
+            out[key] = type(default)(value)
     return out
 
 
 def _train_prior(args, t0):
     """Train (or resume) the goal prior, pick the snapshot with the best val AUC below 60% coverage
-    (mean of the val sets), and write --init's model with it as a part."""
-    from fastmap_ros.model.checkpoint import load_goal_prior, read_metadata
+    (mean of the val sets and noise levels), and write --init's model with it as a part (the other
+    parts, the house completion too, as --init has them)."""
+    from fastmap_ros.model.checkpoint import load_goal_prior, load_house_completion, read_metadata
     from fastmap_ros.training.prior_train import PriorTrainConfig, train_prior
     if not args.init:
         raise SystemExit('--stage prior needs --init MODEL (the model file the prior is added to)')
@@ -494,7 +499,8 @@ def _train_prior(args, t0):
     info = {**info, 'prior_from': os.path.basename(snapshot), 'prior_step': best,
             'prior_val_auc_low': round(best_score, 4), 'prior_trained_on': 'exploration states of the train splits '
             '(params/splits.yaml)'}
-    save_model(out, cfg, tokenizer, transformer, info, context=context, prior=prior)
+    save_model(out, cfg, tokenizer, transformer, info, context=context, prior=prior,
+               house=load_house_completion(args.init, cfg))
     print(f'wrote {out} (prior of step {best}, val AUC below 60% coverage {best_score:.3f}; '
           f'{round(time.time() - t0)} s this invocation)')
 
