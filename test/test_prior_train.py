@@ -163,3 +163,22 @@ def test_a_fusion_head_trains_alone_on_the_frozen_house_completion(states_dir, t
     for k, v in base.state_dict().items():
         assert torch.equal(trained.state_dict()[k], v), k
     assert trained.fusion[-1].weight.abs().sum() > 0
+
+
+def test_the_prior_stage_keeps_the_init_models_other_parts(states_dir, tmp_path, monkeypatch):
+    """train --stage prior writes --init's model with the new prior: the house completion (and the
+    rest) as --init has them."""
+    from safetensors import safe_open
+    from fastmap_ros.model.checkpoint import DEFAULT_MODEL
+    from fastmap_ros.training import train
+    real = prior_train.train_prior
+    monkeypatch.setattr(prior_train, 'train_prior', lambda *a, **k: real(*a, states_dir=states_dir))
+    out = tmp_path / 'model.safetensors'
+    train.main(['--stage', 'prior', '--init', DEFAULT_MODEL, '--run-dir', str(tmp_path / 'run'), '--steps', '2',
+                '--threads', '1', '--output', str(out)] +
+               [f'--prior-option={o}' for o in ('val_every=2', 'batch=2', 'crop=32', 'val_states=2')])
+    with safe_open(DEFAULT_MODEL, 'pt') as a, safe_open(str(out), 'pt') as b:
+        kept = [k for k in a.keys() if not k.startswith('prior.')]
+        assert any(k.startswith('house.') for k in kept) and set(kept) <= set(b.keys())
+        assert all(a.get_tensor(k).equal(b.get_tensor(k)) for k in kept)
+        assert any(not a.get_tensor(k).equal(b.get_tensor(k)) for k in a.keys() if k.startswith('prior.'))
