@@ -1,18 +1,21 @@
 """The installed `completer` publishes where to go: fastmap/goal_pose, fastmap/frontiers and the
 images (in the run's namespace, as every name here), checked from another process over DDS."""
+import json
 import math
 
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseArray, PoseStamped
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
+from std_msgs.msg import String
 
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
 from fastmap_ros.completion.goal_pose import frontier_cells
 from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_values
-from node_process import Client, Inbox, LATCHED, stamp_of, start_completer
+from node_process import Client, Inbox, stamp_of, start_completer
 from test_node_process import label_grid
 from test_node_ros_stack import wait_diag
 
@@ -37,7 +40,10 @@ class Guidance:
         self.frontiers = Inbox(client.node, 'fastmap/frontiers', PoseArray)
         self.images = {name: Inbox(client.node, f'fastmap/{name}/image', Image)
                        for name in ('completed_map', 'goal_likelihood')}
-        self.robot = client.node.create_publisher(PoseStamped, 'fastmap/robot_pose', LATCHED)
+        self.status = Inbox(client.node, 'fastmap/goal_status', String)
+        # volatile, unstamped: the node dates the pose from its arrival and stops using it after
+        # robot_pose_timeout_s (a latched pose would never go stale: a latched source sends on change)
+        self.robot = client.node.create_publisher(PoseStamped, 'fastmap/robot_pose', QoSProfile(depth=5))
 
     def send_robot(self, x, y):
         self.client.wait_connected(self.robot)
@@ -45,10 +51,21 @@ class Guidance:
         msg.header.frame_id = 'map'
         msg.pose.position.x, msg.pose.position.y = x, y
         msg.pose.orientation.w = 1.0
-        mark = self.client.diag.mark()
-        self.robot.publish(msg)
-        # before the next map: the node ranks from the latest robot pose, once its diagnostics show it
-        wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}'), start=mark)
+        # before the next map: the node ranks from the latest robot pose, once its diagnostics show it;
+        # a pose lost on a loaded machine is sent again
+        for attempt in range(20):
+            mark = self.client.diag.mark()
+            self.robot.publish(msg)
+            try:
+                wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}'),
+                          start=mark, timeout=3.0)
+                return
+            except AssertionError:
+                if attempt == 19:
+                    raise
+
+    def status_for(self, stamp) -> dict:
+        return json.loads(self.status.wait(lambda m: json.loads(m.data)['stamp'] == list(stamp)).data)
 
 
 @pytest.fixture(scope='module')
@@ -89,7 +106,9 @@ def test_unseen_goal_gives_a_frontier_pose_near_high_likelihood(chair_node):
     # no robot: an earlier test's robot pose must be stale (robot_pose_timeout_s), so that the pose is
     # the frontier nearest the most likely region (with a robot, path length weighs against the gain)
     timeout = settings.default('robot_pose_timeout_s')
-    wait_diag(client, lambda v: float(v.get('robot_pose_age_s', 'inf')) > timeout + 0.5, timeout=timeout + 30.0)
+    # (diagnostics from now on: those from before the first pose have no age at all)
+    wait_diag(client, lambda v: float(v.get('robot_pose_age_s', 0.0)) > timeout + 0.5, timeout=timeout + 30.0,
+              start=client.diag.mark())
     _, truth, masks = explore_sequence(21, 224, 224)
     labels = partial_labels(truth, masks[3])
     labels[labels == CHAIR_LABEL] = 1  # no chair seen yet
@@ -98,6 +117,8 @@ def test_unseen_goal_gives_a_frontier_pose_near_high_likelihood(chair_node):
     stamp = (12, 0)
     pose = guide.goal_pose.wait(lambda m: stamp_of(m) == stamp).pose
     frontiers = guide.frontiers.wait(lambda m: stamp_of(m) == stamp)
+    status = guide.status_for(stamp)
+    assert status['robot_pose'] == 'stale', status
     observed = labels != -1
     front = frontier_cells(observed, labels == 1)
     row, col = cell_of(pose)
