@@ -1,14 +1,11 @@
 """The installed `completer` publishes where to go: fastmap/goal_pose, fastmap/frontiers and the
 images (in the run's namespace, as every name here), checked from another process over DDS."""
-import json
 import math
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import PoseArray, PoseStamped
-from rclpy.qos import QoSProfile
+from geometry_msgs.msg import PoseArray
 from sensor_msgs.msg import Image
-from std_msgs.msg import String
 
 from fastmap_ros import settings
 from fastmap_ros.completion.colors import labels_to_rgb
@@ -17,7 +14,7 @@ from fastmap_ros.worlds.synthetic_maps import explore_sequence, partial_labels
 from msg_adapters import grid_values
 from node_process import Client, Inbox, stamp_of, start_completer
 from test_node_process import label_grid
-from test_node_ros_stack import wait_diag
+from test_node_ros_stack import Goals, wait_diag
 
 RES = 0.05
 CHAIR_LABEL = 2
@@ -33,39 +30,16 @@ def yaw_of(pose):
     return 2 * math.atan2(pose.orientation.z, pose.orientation.w)
 
 
-class Guidance:
+class Guidance(Goals):
+    """Goals' inboxes and robot pose (volatile, stamped with the clock: the node stops using it after
+    robot_pose_timeout_s; a latched pose would never go stale, a latched source sends on change), and
+    the frontiers and images."""
+
     def __init__(self, client):
-        self.client = client
-        self.goal_pose = Inbox(client.node, 'fastmap/goal_pose', PoseStamped)
+        super().__init__(client)
         self.frontiers = Inbox(client.node, 'fastmap/frontiers', PoseArray)
         self.images = {name: Inbox(client.node, f'fastmap/{name}/image', Image)
                        for name in ('completed_map', 'goal_likelihood')}
-        self.status = Inbox(client.node, 'fastmap/goal_status', String)
-        # volatile, unstamped: the node dates the pose from its arrival and stops using it after
-        # robot_pose_timeout_s (a latched pose would never go stale: a latched source sends on change)
-        self.robot = client.node.create_publisher(PoseStamped, 'fastmap/robot_pose', QoSProfile(depth=5))
-
-    def send_robot(self, x, y):
-        self.client.wait_connected(self.robot)
-        msg = PoseStamped()
-        msg.header.frame_id = 'map'
-        msg.pose.position.x, msg.pose.position.y = x, y
-        msg.pose.orientation.w = 1.0
-        # before the next map: the node ranks from the latest robot pose, once its diagnostics show it;
-        # a pose lost on a loaded machine is sent again
-        for attempt in range(20):
-            mark = self.client.diag.mark()
-            self.robot.publish(msg)
-            try:
-                wait_diag(self.client, lambda v: v.get('robot_pose', '').startswith(f'{x:.2f}, {y:.2f}'),
-                          start=mark, timeout=3.0)
-                return
-            except AssertionError:
-                if attempt == 19:
-                    raise
-
-    def status_for(self, stamp) -> dict:
-        return json.loads(self.status.wait(lambda m: json.loads(m.data)['stamp'] == list(stamp)).data)
 
 
 @pytest.fixture(scope='module')

@@ -88,8 +88,11 @@ def test_noisy_inputs_keep_the_clean_targets(states_dir):
     xn, yn, mn = s.inputs(j, 'high', 0, 0.1)
     assert np.array_equal(y, yn) and not np.allclose(x, xn)
     assert all(set(np.unique(w).astype(float).round(6).tolist()) <= {0.0, 0.1, 1.0} for w in (m, mn))
-    reference = prior_train.StateSet('gibson', 'prior_train', states_dir).inputs(j, 0.1)
-    assert all(np.array_equal(a, b) for a, b in zip((x, y, m), reference))
+    # clean: the truth on the observed cells, as the batches were made before noise_mix
+    k, i = s.s.index[j]
+    truth_x = prior_train.prior_features(np.where(s.s.observed[k][i], s.s.worlds[k].labels, -1), distances=True)
+    truth_m = ((truth_x[0] < 0.5) * np.where(s.s.home[k], 1.0, 0.1)).astype(np.float32)
+    assert all(np.array_equal(a, b) for a, b in zip((x, y, m), (truth_x, s.s.targets[k], truth_m)))
     tc = prior_train.PriorTrainConfig(batch=3, crop=32)
     noisy = prior_train.PriorTrainConfig(batch=3, crop=32, noise_mix=(0.0, 0.0, 1.0, 0.0))
     a = prior_train.batch([s], np.random.default_rng(5), tc)

@@ -117,18 +117,8 @@ class StateSet:
     def __len__(self):
         return len(self.index)
 
-    def inputs(self, j: int, outside_weight: float = 1.0):
-        """(features (C, h, w), targets (15, h, w) bool, loss weights (h, w)) of state j: 1 on the
-        unseen prior cells of the home, outside_weight on the unseen ones outside it."""
-        k, i = self.index[j]
-        w, obs = self.worlds[k], self.observed[k][i]
-        labels = np.where(obs, w.labels, -1)
-        x = prior_features(labels, distances=self.distances)
-        weight = (x[0] < 0.5) * np.where(self.home[k], 1.0, outside_weight)
-        return x, self.targets[k], weight.astype(np.float32)
-
     def window_inputs(self, rng, ratio: float, outside_weight: float = 1.0):
-        """(features, targets, loss weights) as inputs() of a half-observed window of a random floor:
+        """(features, targets, loss weights) as NoisyStates.inputs() of a half-observed window of a random floor:
         a WINDOW square (patch-aligned, at least a quarter of it inside the home) whose patches
         holding one present goal category, then random ones up to `ratio`, are hidden."""
         k = int(rng.integers(len(self.worlds)))
