@@ -16,8 +16,8 @@ from msg_adapters import GridInfo, layers_to_labels
 
 HOMES = (0, 1, 2)
 GOALS_PER_STATE = 4  # the categories with the most unseen cells
-# measured when written: the shipped model 0.633 on these pairs; flat, flat per category and
-# shuffled 0.500, a re-initialised prior 0.472
+# measured when written: the model of 2026-12-19 0.633 on these pairs; flat, flat per category and
+# shuffled 0.500, a re-initialised prior 0.472; the noisy-input prior shipped 2026-12-20: 0.610
 MIN_AUC = 0.6
 
 
