@@ -410,10 +410,10 @@ def _train(args):
         else:
             fastmap, module = train_context(cfg, args.init, train, val, args.run_dir)
         out = args.output or os.path.join(args.run_dir, 'fastmap_context.safetensors')
-        save_model(out, cfg, fastmap.tokenizer, fastmap.transformer,
-                   {**fastmap.info, 'context_from': os.path.basename(args.init),
-                    'context_trained_on': f'{args.maps} minus {val_names}',
-                    'context_train_seconds_this_invocation': round(time.time() - t0)}, context=module)
+        write_init_with(args.init, out, {'context_from': os.path.basename(args.init),
+                                         'context_trained_on': f'{args.maps} minus {val_names}',
+                                         'context_train_seconds_this_invocation': round(time.time() - t0)},
+                        {'context_decoder': cfg['context_decoder']}, context=module)
         print(f'wrote {out}')
         return
     if args.init:
@@ -450,8 +450,26 @@ def _train(args):
     info = {'variant': args.variant, 'trained_on': f'{args.maps} minus {val_names}',
             **({'fine_tuned_from': os.path.basename(args.init)} if args.init else {}),
             'train_seconds_this_invocation': round(time.time() - t0), 'threads': torch.get_num_threads()}
-    save_model(out, cfg, tokenizer, model, info, context=context)
+    if args.init:  # the init file's other parts (context decoder, goal prior, house completion) ride along
+        write_init_with(args.init, out, info, {}, transformer=model)
+    else:
+        save_model(out, cfg, tokenizer, model, info, context=context)
     print(f'wrote {out}')
+
+
+def write_init_with(init: str, out: str, info: dict, cfg_update: dict, **parts):
+    """Write the model file `init` to `out` with `parts` (transformer=, context=, prior=, house=
+    modules) in place of its own and every other part as `init` has it; cfg_update: the replaced
+    parts' config keys, info added to init's. The one way a stage writes back an --init file, so that
+    no stage drops a part it did not train."""
+    from fastmap_ros.model.checkpoint import load_goal_prior, load_house_completion
+    cfg, tokenizer, transformer, init_info = load_model(init)
+    own = {'context': load_context_decoder, 'prior': load_goal_prior, 'house': load_house_completion}
+    if set(parts) - set(own) - {'transformer'}:
+        raise ValueError(f'parts: one or more of transformer, {", ".join(own)}')
+    modules = {name: parts[name] if name in parts else load(init, cfg) for name, load in own.items()}
+    save_model(out, {**cfg, **cfg_update}, tokenizer, parts.get('transformer', transformer),
+               {**init_info, **info}, **modules)
 
 
 def _prior_options(options) -> dict:
@@ -476,7 +494,7 @@ def _train_prior(args, t0):
     """Train (or resume) the goal prior, pick the snapshot with the best val AUC below 60% coverage
     (mean of the val sets and noise levels), and write --init's model with it as a part (the other
     parts, the house completion too, as --init has them)."""
-    from fastmap_ros.model.checkpoint import load_goal_prior, load_house_completion, read_metadata
+    from fastmap_ros.model.checkpoint import load_goal_prior, read_metadata
     from fastmap_ros.training.prior_train import PriorTrainConfig, train_prior
     if not args.init:
         raise SystemExit('--stage prior needs --init MODEL (the model file the prior is added to)')
@@ -492,15 +510,11 @@ def _train_prior(args, t0):
     snapshot = os.path.join(args.run_dir, f'prior_step{best}.safetensors')
     prior_cfg = json.loads(read_metadata(snapshot)['config'])
     prior = load_goal_prior(snapshot, prior_cfg)
-    cfg, tokenizer, transformer, info = load_model(args.init)
-    cfg = {**cfg, **prior_cfg}
-    context = load_context_decoder(args.init, cfg)
     out = args.output or os.path.join(args.run_dir, 'fastmap_prior.safetensors')
-    info = {**info, 'prior_from': os.path.basename(snapshot), 'prior_step': best,
-            'prior_val_auc_low': round(best_score, 4), 'prior_trained_on': 'exploration states of the train splits '
-            '(params/splits.yaml)'}
-    save_model(out, cfg, tokenizer, transformer, info, context=context, prior=prior,
-               house=load_house_completion(args.init, cfg))
+    write_init_with(args.init, out, {'prior_from': os.path.basename(snapshot), 'prior_step': best,
+                                     'prior_val_auc_low': round(best_score, 4),
+                                     'prior_trained_on': 'exploration states of the train splits (params/splits.yaml)'},
+                    prior_cfg, prior=prior)
     print(f'wrote {out} (prior of step {best}, val AUC below 60% coverage {best_score:.3f}; '
           f'{round(time.time() - t0)} s this invocation)')
 
@@ -509,7 +523,7 @@ def _train_house(args, t0):
     """Train (or resume) the house-scale completion and write --init's model with its last snapshot
     as a part. The log's val figures are at threshold 0.5, where the calibrated network draws almost
     nothing: fit its thresholds with scripts/calibrate_house.py, and compare snapshots after that."""
-    from fastmap_ros.model.checkpoint import load_goal_prior, load_house_completion, read_metadata
+    from fastmap_ros.model.checkpoint import load_house_completion, read_metadata
     from fastmap_ros.training.house_train import HouseTrainConfig, train_house
     if not args.init:
         raise SystemExit('--stage house needs --init MODEL (the model file the completion is added to)')
@@ -520,12 +534,10 @@ def _train_house(args, t0):
     snapshot = os.path.join(args.run_dir, f'house_step{best}.safetensors')
     house_cfg = json.loads(read_metadata(snapshot)['config'])
     house = load_house_completion(snapshot, house_cfg)
-    cfg, tokenizer, transformer, info = load_model(args.init)
-    cfg = {**cfg, **house_cfg}
     out = args.output or os.path.join(args.run_dir, 'fastmap_house.safetensors')
-    info = {**info, 'house_from': os.path.basename(snapshot), 'house_step': best,
-            'house_trained_on': 'noisy exploration states of the train splits (params/splits.yaml)'}
-    save_model(out, cfg, tokenizer, transformer, info, context=load_context_decoder(args.init, cfg),
-               prior=load_goal_prior(args.init, cfg), house=house)
+    write_init_with(args.init, out, {'house_from': os.path.basename(snapshot), 'house_step': best,
+                                     'house_trained_on': 'noisy exploration states of the train splits '
+                                                         '(params/splits.yaml)'},
+                    house_cfg, house=house)
     print(f'wrote {out} (house completion of step {best}; {round(time.time() - t0)} s this invocation); '
           'fit its thresholds with scripts/calibrate_house.py')
