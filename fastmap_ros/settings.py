@@ -169,6 +169,13 @@ SETTINGS = (
             'sent to last, so that a re-plan which ranks another frontier a little higher does not turn it '
             'back (with a short sensor the guided robot turned back and forth); 0: no commitment.',
             lo=0.0, hi=100.0, runtime=True),
+    Setting('goal_guided_track_m', 40.0,
+            "Goal pose score: metres of the robot's track while looking for one goal (through the "
+            'positions it stood at) over which the weight of the goal likelihood (goal_gain_m) falls '
+            'linearly to 0, leaving the nearest frontier, as nearest-frontier exploration takes: a '
+            'likelihood that has not led to the goal after a long search is wrong about this home, and '
+            'a sweep of what is left finds it sooner; 0: the nearest frontier from the start.',
+            lo=0.0, hi=10000.0, runtime=True),
     Setting('goal_path_weight', 0.0,
             'Goal pose score: weight of the path length (over known and predicted free cells) from a '
             'frontier on to the most likely goal region, against the path from the robot (weight 1).',

@@ -79,7 +79,8 @@ FRAME = 'map'
 NODE_NAME = 'completer'
 # read back from the running node and printed with the table
 SHOWN_PARAMS = ('threads', 'backend', 'goal_likelihood', 'context_decoder', 'window_overlap', 'goal_gain_m',
-                'goal_gain_radius_m', 'goal_gain_stat', 'goal_path_weight', 'goal_commit_m', 'goal_pose_min_change_m',
+                'goal_gain_radius_m', 'goal_gain_stat', 'goal_path_weight', 'goal_commit_m', 'goal_guided_track_m',
+                'goal_pose_min_change_m',
                 'robot_pose_timeout_s')
 RELIABLE_LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)

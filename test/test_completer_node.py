@@ -211,7 +211,8 @@ def test_every_runtime_parameter_takes_effect(ros):
                'occupancy_free_thresh': (0.2, lambda: node._occupancy[0]),
                'occupancy_occupied_thresh': (0.7, lambda: node._occupancy[1]),
                'goal_gain_m': (9.0, lambda: node._guidance.weights.gain_m),
-               'goal_commit_m': (1.0, lambda: node._guidance.weights.commit_m)}
+               'goal_commit_m': (1.0, lambda: node._guidance.weights.commit_m),
+               'goal_guided_track_m': (5.0, lambda: node._guidance.weights.guided_m)}
     for name, (value, read) in changes.items():
         before = node.get_parameter(name).value
         assert read() == before != value, name

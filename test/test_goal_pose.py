@@ -3,6 +3,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, GOAL_AREA_M2, NO_FRONTIER,
                                               NOTHING_TO_REVEAL, plan_goal, SPENT_RADIUS_M, VISITED_RADIUS_M,
@@ -399,3 +400,26 @@ def test_a_seen_goal_reached_without_success_is_dropped_with_the_cells_joined_to
     labels[4:6, 50:52] = FLOOR  # without the other chair: exploring, not the refuted one again
     alone = plan_goal(observed, labels, np.zeros(labels.shape), [CHAIR], RES, robot=pose, refuted=[pose])
     assert not alone.goal_seen and alone.pose is not None and alone.pose.col >= 55
+
+
+def test_the_likelihoods_weight_wears_down_with_the_track():
+    """gain_m falls linearly with the robot's track while looking (the polyline through the visited
+    cells) to 0 at guided_m: a certain goal 1.9 m further on is worth the detour early in the search,
+    not late in it, and past guided_m the path alone ranks, as nearest-frontier exploration."""
+    labels = np.full((3, 60), FLOOR, np.int8)
+    observed = np.zeros(labels.shape, bool)
+    observed[:, 15:45] = True
+    likelihood = np.zeros(labels.shape, np.float32)
+    likelihood[:, 45:] = 1.0  # a certain goal behind the far frontier
+    weights = ScoreWeights(gain_m=5.0, radius_m=1.0, goal_dist=0.0, min_frontier=1, gain_stat='mean', guided_m=6.0)
+
+    def plan(track):  # the robot walked back and forth along row 1 and now stands at col 20
+        visited = [(1, 20 + 10 * (i % 2)) for i in range(track + 1)]  # track even: it ends at col 20
+        return plan_goal(observed, labels, likelihood, [CHAIR], RES, robot=(1, 20), weights=weights, visited=visited)
+
+    # 1 m a leg; the far frontier wins while 5 m x share > 1.9 m, i.e. below 3.7 m of track
+    start, early, late, past = plan(0), plan(2), plan(4), plan(8)
+    assert [p.track_m for p in (start, early, late, past)] == [0.0, 2.0, 4.0, 8.0]
+    assert [p.guidance for p in (start, early, late, past)] == pytest.approx([1.0, 2 / 3, 1 / 3, 0.0])
+    assert [p.pose.col for p in (start, early, late, past)] == [44, 44, 15, 15]
+    assert math.isclose(early.pose.score, 5.0 * 2 / 3 - early.pose.distance_m, abs_tol=1e-4)

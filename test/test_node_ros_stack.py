@@ -315,6 +315,34 @@ def corridor(width=200):
     return labels
 
 
+def test_the_likelihoods_weight_wears_down_with_the_robots_track(tmp_path):
+    """goal_guided_track_m: goal_status counts the robot's track while looking for the goal and the
+    share of goal_gain_m the likelihood still has (falling to 0 at the setting); at 0 the pose is the
+    nearest frontier; a goal change starts the track afresh."""
+    proc = start_completer(tmp_path, 'backend:=torch', 'threads:=1', 'goal:=bed', 'goal_commit_m:=0.0',
+                           'goal_guided_track_m:=3.0', 'robot_pose_timeout_s:=0.0')
+    client = Client(proc.domain, diagnostics=True)
+    goals = Goals(client)
+    try:
+        labels = corridor()
+        statuses = []
+        for k, x in enumerate((4.5, 6.0, 5.5, 7.0)):  # 1.5, 2.0 and 3.5 m of track; the right end nearest last
+            goals.send_robot(x, 0.5)
+            client.publish_map(label_grid(labels, (81 + k, 0)))
+            statuses.append(goals.status_for((81 + k, 0)))
+        assert [s['track_m'] for s in statuses] == pytest.approx([0.0, 1.5, 2.0, 3.5], abs=0.06), statuses
+        assert [s['guidance'] for s in statuses] == pytest.approx([1.0, 0.5, 1 / 3, 0.0], abs=0.02), statuses
+        assert statuses[3]['state'] == 'exploring' and statuses[3]['x'] > 7.5, statuses[3]
+        mark = goals.status.mark()
+        client.set_goal('chair')  # the node completes the latest map again, for the new goal
+        fresh = goals.status_for((84, 0), mark)
+        assert fresh['goal'] == 'chair' and fresh['guidance'] == 1.0 and fresh['track_m'] == 0.0, fresh
+    finally:
+        client.close()
+        code = proc.stop()
+    assert code == 0 and 'Traceback' not in proc.output, proc.output
+
+
 def test_the_goal_pose_keeps_the_robot_on_its_way(tmp_path):
     """goal_commit_m: a re-plan that finds another frontier a little nearer keeps the pose the robot
     was sent to; with goal_commit_m 0 it turns back (goal_gain_m 0: the path alone ranks)."""

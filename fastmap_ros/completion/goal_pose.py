@@ -16,6 +16,12 @@ towards +row) facing the expected goal.
   A frontier's candidate is its best-scoring cell; candidates are ranked by score. Given the cell
   of the pose the robot was sent to last (previous), a candidate within COMMIT_RADIUS_M of it gets
   commit_m metres more, so that the robot keeps its way unless another frontier is clearly better.
+- The likelihood's weight wears down with the search. gain_m (and goal_dist) fall linearly with the
+  robot's track while looking for one goal (the polyline through the visited cells), to 0 at
+  guided_m, where the frontiers are ranked by path alone, as nearest-frontier exploration ranks
+  them: a likelihood that has not led to the goal after a long search is wrong about this home, and
+  its detours cost the remaining budget, where a sweep of what is left finds the goal sooner
+  (chosen on val, docs/EVALUATION.md "The likelihood's weight worn down by the search").
 - Without a robot cell the path lengths are measured from the most likely goal region (the
   unobserved cells at half the peak likelihood or more around the peak): the pose is that region's
   reachable border.
@@ -70,6 +76,7 @@ class ScoreWeights:
     goal_dist: float = settings.default('goal_path_weight')  # weight of the path on to the likely goal region
     gain_stat: str = settings.default('goal_gain_stat')  # 'max' or 'mean' likelihood of the unobserved cells near
     commit_m: float = settings.default('goal_commit_m')  # metres a candidate near the previous pose is worth
+    guided_m: float = settings.default('goal_guided_track_m')  # track (m) over which gain_m falls to 0
     approach_m: float = 0.5  # a seen goal: the pose lies within this distance of it
     min_frontier: int = 3  # frontiers of fewer cells are ignored
     max_candidates: int = 20  # ranked candidates returned
@@ -81,7 +88,7 @@ class ScoreWeights:
 
 # the settings (fastmap_ros.settings) the score reads, and the ScoreWeights field each one sets
 SETTING_FIELDS = {'goal_gain_m': 'gain_m', 'goal_gain_radius_m': 'radius_m', 'goal_path_weight': 'goal_dist',
-                  'goal_gain_stat': 'gain_stat', 'goal_commit_m': 'commit_m'}
+                  'goal_gain_stat': 'gain_stat', 'goal_commit_m': 'commit_m', 'goal_guided_track_m': 'guided_m'}
 
 
 @dataclass
@@ -100,6 +107,8 @@ class GoalPlan:
     candidates: list = field(default_factory=list)  # frontier candidates, best first
     goal_seen: bool = False  # the pose is next to an observed goal cell
     reason: str = ''  # why there is no pose (pose None): NO_FRONTIER or NOTHING_TO_REVEAL
+    track_m: float = 0.0  # the robot's track while looking for the goals (the visited cells' polyline)
+    guidance: float = 1.0  # the share of gain_m the likelihood had in the score (guidance_share)
 
 
 def snap(cell, passable: np.ndarray, max_cells: float):
@@ -119,6 +128,21 @@ def snap(cell, passable: np.ndarray, max_cells: float):
     d = np.hypot(ys + r0 - r, xs + c0 - c)
     i = int(d.argmin())
     return (int(ys[i] + r0), int(xs[i] + c0)) if d[i] <= max_cells else None
+
+
+def track_length(cells, resolution: float) -> float:
+    """Metres along the polyline through cells (row, col) in order: the robot's track through the
+    cells it stood on."""
+    if len(cells) < 2:
+        return 0.0
+    steps = np.diff(np.asarray(cells, np.float64), axis=0)
+    return float(np.hypot(steps[:, 0], steps[:, 1]).sum() * resolution)
+
+
+def guidance_share(track_m: float, guided_m: float) -> float:
+    """The share of gain_m the likelihood keeps after track_m metres of looking: 1 at the start,
+    falling linearly to 0 at guided_m (0: none from the start)."""
+    return max(0.0, 1.0 - track_m / guided_m) if guided_m > 0 else 0.0
 
 
 def likely_region(likelihood: np.ndarray, observed: np.ndarray):
@@ -235,6 +259,10 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
             pose = _closer_look(goal_cells.astype(np.float32), free, dist, resolution, weights)
         if pose is not None:
             return GoalPlan(pose, [pose], goal_seen=True)
+    track_m = track_length(visited, resolution)
+    guidance = guidance_share(track_m, weights.guided_m) if weights.gain_m > 0 else 0.0
+    if guidance < 1.0:  # the likelihood's weight worn down by the track: at 0 the nearest frontier, as FBE
+        weights = replace(weights, gain_m=weights.gain_m * guidance, goal_dist=weights.goal_dist * guidance)
     # the caller's memory only (the node and navbench put the robot's cell in visited): without one,
     # as nearest-frontier exploration is, every frontier counts
     dropped = near_cells(free.shape, visited, VISITED_RADIUS_M, resolution) | \
@@ -251,6 +279,7 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
             plan = GoalPlan(pose, [pose])
     if plan.pose is None:
         plan.reason = plan.reason or NO_FRONTIER
+    plan.track_m, plan.guidance = track_m, guidance
     return plan
 
 

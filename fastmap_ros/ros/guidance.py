@@ -108,6 +108,7 @@ class GuidancePublisher:
             poses = PoseArray(header=header, poses=[pose_of(result.info, c) for c in plan.candidates])
             self.publishers['frontiers'].publish(poses)
             status['robot_pose'] = use
+            status.update(track_m=round(plan.track_m, 2), guidance=round(plan.guidance, 3))
             if plan.pose is not None:
                 pose = pose_of(result.info, plan.pose)
                 x, y = pose.position.x, pose.position.y
