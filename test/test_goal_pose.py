@@ -423,3 +423,6 @@ def test_the_likelihoods_weight_wears_down_with_the_track():
     assert [p.guidance for p in (start, early, late, past)] == pytest.approx([1.0, 2 / 3, 1 / 3, 0.0])
     assert [p.pose.col for p in (start, early, late, past)] == [44, 44, 15, 15]
     assert math.isclose(early.pose.score, 5.0 * 2 / 3 - early.pose.distance_m, abs_tol=1e-4)
+    labels[1, 40] = 1 + CHAIR  # a chair in sight: the plan goes to it and still reports the track
+    seen = plan(4)
+    assert seen.goal_seen and (seen.track_m, seen.guidance) == pytest.approx((4.0, 1 / 3))

@@ -229,9 +229,10 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     likelihood float (H, W) 0..1 (or 0..100 int8 percent, scaled); goals: goal layer indices (empty:
     no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None;
     previous: (row, col) of the frontier pose the robot was sent to last, or None; visited: (row,
-    col) cells the robot has stood on while looking for these goals, its own cell among them (the
-    node and navbench pass it so); spent: (row, col) of the exploring poses it was sent to and
-    reached; refuted: (row, col) of the seen-goal poses it reached without finding the goal."""
+    col) cells the robot has stood on while looking for these goals, in order, its own cell among
+    them (the node and navbench pass it so; its polyline is the track that wears gain_m down);
+    spent: (row, col) of the exploring poses it was sent to and reached; refuted: (row, col) of the
+    seen-goal poses it reached without finding the goal."""
     goals = tuple(int(g) for g in goals)
     if not goals:
         return GoalPlan()
@@ -250,6 +251,8 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
         dist = geodesic(free, source)
     else:
         dist = np.full(free.shape, np.inf)
+    track_m = track_length(visited, resolution)
+    guidance = guidance_share(track_m, weights.guided_m) if weights.gain_m > 0 else 0.0
     goal_cells = observed & np.isin(labels, [1 + g for g in goals])
     if refuted:
         goal_cells &= ~refuted_goal_cells(goal_cells, refuted, resolution)
@@ -258,9 +261,7 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
         if pose is None:  # no free cell within approach_m of it by path: as near to it as the robot gets
             pose = _closer_look(goal_cells.astype(np.float32), free, dist, resolution, weights)
         if pose is not None:
-            return GoalPlan(pose, [pose], goal_seen=True)
-    track_m = track_length(visited, resolution)
-    guidance = guidance_share(track_m, weights.guided_m) if weights.gain_m > 0 else 0.0
+            return GoalPlan(pose, [pose], goal_seen=True, track_m=track_m, guidance=guidance)
     if guidance < 1.0:  # the likelihood's weight worn down by the track: at 0 the nearest frontier, as FBE
         weights = replace(weights, gain_m=weights.gain_m * guidance, goal_dist=weights.goal_dist * guidance)
     # the caller's memory only (the node and navbench put the robot's cell in visited): without one,
