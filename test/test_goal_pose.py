@@ -7,7 +7,7 @@ import pytest
 
 from fastmap_ros.completion.goal_pose import (cell_to_world, frontier_cells, geodesic, GOAL_AREA_M2, NO_FRONTIER,
                                               NOTHING_TO_REVEAL, plan_goal, SPENT_RADIUS_M, VISITED_RADIUS_M,
-                                              pose_is_news, ScoreWeights, world_to_cell)
+                                              pose_is_news, ScoreWeights, track_length, world_to_cell)
 from msg_adapters import GridInfo
 
 RES = 0.1
@@ -423,6 +423,11 @@ def test_the_likelihoods_weight_wears_down_with_the_track():
     assert [p.guidance for p in (start, early, late, past)] == pytest.approx([1.0, 2 / 3, 1 / 3, 0.0])
     assert [p.pose.col for p in (start, early, late, past)] == [44, 44, 15, 15]
     assert math.isclose(early.pose.score, 5.0 * 2 / 3 - early.pose.distance_m, abs_tol=1e-4)
+    # a standing robot's jitter adds nothing; a slow walk adds up
+    rng = np.random.default_rng(0)
+    jitter = [tuple(p) for p in (1, 20) + rng.normal(0, 0.03 / RES, (500, 2))]
+    assert track_length(jitter, RES) == 0.0
+    assert track_length([(1, 20 + 0.1 * i) for i in range(201)], RES) == pytest.approx(2.0)
     labels[1, 40] = 1 + CHAIR  # a chair in sight: the plan goes to it and still reports the track
     seen = plan(4)
     assert seen.goal_seen and (seen.track_m, seen.guidance) == pytest.approx((4.0, 1 / 3))

@@ -17,7 +17,7 @@ towards +row) facing the expected goal.
   of the pose the robot was sent to last (previous), a candidate within COMMIT_RADIUS_M of it gets
   commit_m metres more, so that the robot keeps its way unless another frontier is clearly better.
 - The likelihood's weight wears down with the search. gain_m (and goal_dist) fall linearly with the
-  robot's track while looking for one goal (the polyline through the visited cells), to 0 at
+  robot's track while looking for one goal (through the visited cells, track_length), to 0 at
   guided_m, where the frontiers are ranked by path alone, as nearest-frontier exploration ranks
   them: a likelihood that has not led to the goal after a long search is wrong about this home, and
   its detours cost the remaining budget, where a sweep of what is left finds the goal sooner
@@ -64,6 +64,9 @@ VISITED_RADIUS_M = 0.25  # ... and this near a cell the robot stood on: it stand
 # goal cells this near a seen-goal pose the robot reached without finding the goal (and the goal cells
 # connected to them) are a false positive: the success distance of Habitat's ObjectNav
 REFUTED_RADIUS_M = 1.0
+# the robot's track counts a move once it reaches this from the last counted position: localisation
+# jitter of a few centimetres per pose, summed over minutes of standing, would wear the guidance down
+TRACK_STEP_M = 0.25
 NOTHING_TO_REVEAL = 'nothing left to reveal'
 NO_FRONTIER = 'no reachable frontier'
 
@@ -107,7 +110,7 @@ class GoalPlan:
     candidates: list = field(default_factory=list)  # frontier candidates, best first
     goal_seen: bool = False  # the pose is next to an observed goal cell
     reason: str = ''  # why there is no pose (pose None): NO_FRONTIER or NOTHING_TO_REVEAL
-    track_m: float = 0.0  # the robot's track while looking for the goals (the visited cells' polyline)
+    track_m: float = 0.0  # the robot's track while looking for the goals (track_length of the visited cells)
     guidance: float = 1.0  # the share of gain_m the likelihood had in the score (guidance_share)
 
 
@@ -131,12 +134,18 @@ def snap(cell, passable: np.ndarray, max_cells: float):
 
 
 def track_length(cells, resolution: float) -> float:
-    """Metres along the polyline through cells (row, col) in order: the robot's track through the
-    cells it stood on."""
-    if len(cells) < 2:
-        return 0.0
-    steps = np.diff(np.asarray(cells, np.float64), axis=0)
-    return float(np.hypot(steps[:, 0], steps[:, 1]).sum() * resolution)
+    """Metres along the robot's track through the cells (row, col) it stood on, in order: a move
+    counts once it reaches TRACK_STEP_M from the last counted cell, so that a pose's jitter while the
+    robot stands adds nothing (a slow walk still adds up)."""
+    total, anchor = 0.0, None
+    for cell in cells:
+        if anchor is not None:
+            d = math.hypot(cell[0] - anchor[0], cell[1] - anchor[1]) * resolution
+            if d < TRACK_STEP_M:
+                continue
+            total += d
+        anchor = cell
+    return total
 
 
 def guidance_share(track_m: float, guided_m: float) -> float:
@@ -230,7 +239,7 @@ def plan_goal(observed, labels, likelihood, goals, resolution: float, robot=None
     no goal, an empty plan); resolution m per cell; robot: (row, col) cell (floats allowed) or None;
     previous: (row, col) of the frontier pose the robot was sent to last, or None; visited: (row,
     col) cells the robot has stood on while looking for these goals, in order, its own cell among
-    them (the node and navbench pass it so; its polyline is the track that wears gain_m down);
+    them (the node and navbench pass it so; their track_length wears gain_m down);
     spent: (row, col) of the exploring poses it was sent to and reached; refuted: (row, col) of the
     seen-goal poses it reached without finding the goal."""
     goals = tuple(int(g) for g in goals)
