@@ -138,10 +138,11 @@ def test_a_false_positive_goal_is_dropped_and_the_search_goes_on(policy, monkeyp
 
 def test_variations_set_the_sensor_and_the_starts(monkeypatch, capsys):
     """navbench --variation: sensor_1.5m and sensor_4m run the agent with that sensor range (the 4 m
-    one sees more of the corridor at its start), far_starts asks for starts beyond 30 m."""
+    one sees more of the corridor at its start), far_starts asks for starts beyond 30 m, near_starts
+    for starts within 6 m of the goal, of any of the 15 categories."""
     world = navbench.World('dead_end', dead_end_corridor())
     monkeypatch.setattr(navbench, 'load_worlds', lambda *a, **k: [world])
-    seen, asked = {}, {}
+    seen, asked = {}, []
     real_run, real_episodes = navbench.run_policy, navbench.make_episodes
 
     def run_policy(policy, worlds, episodes, *args, **kwargs):
@@ -151,15 +152,18 @@ def test_variations_set_the_sensor_and_the_starts(monkeypatch, capsys):
         return agents
 
     def make_episodes(worlds, count, seed, goals, min_start, max_start):
-        asked[min_start] = max_start
+        asked.append((min_start, max_start, tuple(goals)))
         return real_episodes(worlds, count, seed, goals, min_start, max_start)
     monkeypatch.setattr(navbench, 'run_policy', run_policy)
     monkeypatch.setattr(navbench, 'make_episodes', make_episodes)
-    for variation in ('sensor_1.5m', 'sensor_4m', 'far_starts'):
+    for variation in ('sensor_1.5m', 'sensor_4m', 'far_starts', 'near_starts'):
         assert navbench.main(['--variation', variation, '--policies', 'fbe', '--episodes', '2', '--picture', '',
                               '--no-progress']) == 0
         assert f'({variation}, noise clean)' in capsys.readouterr().out
-    assert set(seen) == {1.5, 4.0} and seen[4.0] > seen[1.5] and asked[navbench.MAX_START_M] > 1e6
+    assert set(seen) == {1.5, 4.0, navbench.SENSE_M} and seen[4.0] > seen[1.5]
+    far, near = asked[2], asked[3]
+    assert far[0] == navbench.MAX_START_M and far[1] > 1e6 and far[2] == navbench.GOAL_LAYERS
+    assert near == (navbench.MIN_START_M, 6.0, navbench.CATEGORIES['all'])
 
 
 def corridor_with_a_closet() -> np.ndarray:

@@ -41,6 +41,7 @@ from fastmap_ros.worlds.robot import (Agent, BUDGET_M, Episode, REPLAN_M, RES, S
 from msg_adapters import GridInfo
 
 MIN_START_M, MAX_START_M = 2.0, 30.0
+NEAR_START_M = 6.0  # near_starts: the goal this near, where a detour the likelihood asks for costs most
 ARRIVED_M = settings.default('goal_pose_min_change_m')  # reached the pose sent last, as the node judges it
 GOAL_LAYERS = (1, 2, 3, 4, 5, 6)  # chair, couch, potted plant, bed, toilet, tv (Habitat ObjectNav's six)
 CATEGORIES = {'habitat': GOAL_LAYERS, 'all': tuple(range(1, 16))}
@@ -49,6 +50,7 @@ CATEGORIES = {'habitat': GOAL_LAYERS, 'all': tuple(range(1, 16))}
 VARIATIONS = {'default': ('habitat', MIN_START_M, MAX_START_M, SENSE_M),
               'all_categories': ('all', MIN_START_M, MAX_START_M, SENSE_M),
               'far_starts': ('habitat', MAX_START_M, 1e9, SENSE_M),
+              'near_starts': ('all', MIN_START_M, NEAR_START_M, SENSE_M),
               'sensor_1.5m': ('habitat', MIN_START_M, MAX_START_M, 1.5),
               'sensor_4m': ('habitat', MIN_START_M, MAX_START_M, 4.0)}
 MIN_GOAL_CELLS = 10
