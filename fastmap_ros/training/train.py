@@ -404,11 +404,11 @@ def _train(args):
                                  f'the config\'s {cfg[part]}')
         if residual:
             from fastmap_ros.training.decoder_train import train_residual  # floors and houses from params/splits.yaml
-            fastmap, module = train_residual(cfg, args.init, args.run_dir, _log, _steps, _save_state,
-                                             _load_state)
+            _, module = train_residual(cfg, args.init, args.run_dir, _log, _steps, _save_state,
+                                       _load_state)
             val_names = 'params/splits.yaml'
         else:
-            fastmap, module = train_context(cfg, args.init, train, val, args.run_dir)
+            _, module = train_context(cfg, args.init, train, val, args.run_dir)
         out = args.output or os.path.join(args.run_dir, 'fastmap_context.safetensors')
         write_init_with(args.init, out, {'context_from': os.path.basename(args.init),
                                          'context_trained_on': f'{args.maps} minus {val_names}',
