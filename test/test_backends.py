@@ -307,16 +307,20 @@ def test_fallback_to_torch_when_export_fails(small, tmp_path, monkeypatch, caplo
         raise RuntimeError('exporter exploded')
     monkeypatch.setattr(onnx_backend, 'export_onnx', broken)
     path = make_tiny_model(tmp_path / 'm.safetensors')
+    models = {}
     for backend in ('onnx', 'onnx-int8', 'auto'):
         caplog.clear()
         with caplog.at_level(logging.WARNING, logger='fastmap_ros'):
-            model = FastMap(path, threads=1, backend=backend)
-        assert model.backend == 'torch' and model._runner is None, backend
+            models[backend] = model = FastMap(path, threads=1, backend=backend)
+        if backend == 'auto':  # the ORT backends left out, auto times the torch ones: bf16 may win
+            assert model.backend in backends.TORCH_BACKENDS  # (it does on a CPU with AVX-512 BF16 or AMX)
+        else:
+            assert model.backend == 'torch' and model._runner is None, backend
         assert 'exporter exploded' in caplog.text
     # a failed export is retried next time
     assert not any(f.endswith('.json') for f in os.listdir(backends.user_cache_dir()))
     layers, observed, goals = gate
-    got = model.complete_windows(layers[:1], observed[:1], goals[:1])
+    got = models['onnx'].complete_windows(layers[:1], observed[:1], goals[:1])
     ref = small['torch'].complete_windows(layers[:1], observed[:1], goals[:1])
     assert all(np.allclose(a, b, atol=1e-5) for a, b in zip(got, ref))  # the same weights on torch
 
